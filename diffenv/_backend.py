@@ -1,0 +1,192 @@
+"""Back-end set-up: a libLLVM that Dr.Jit 1.5 can use, then a Mitsuba ``*_ad_rgb`` variant.
+
+Why this module exists
+----------------------
+Dr.Jit's LLVM backend loads ``libLLVM`` *while ``drjit`` is imported* (an asynchronous
+initialisation started by the import), reading ``DRJIT_LIBLLVM_PATH`` at that moment. On
+Debian 12 the default libLLVM 15 (and 16) makes Dr.Jit 1.5 abort the whole process with
+``LLVM ERROR: Cannot select: fminimum`` the first time a kernel uses ``dr.minimum``; libLLVM 14
+is refused ("too old"), and libLLVM 19 works. So :func:`configure_llvm` must run before the
+first ``import drjit``, which is why ``diffenv/__init__.py`` calls it first.
+
+Rules (in this order):
+
+1. ``DRJIT_LIBLLVM_PATH`` set by the user: honoured if its version is usable (or cannot be
+   told from the file name); a known-broken version raises :class:`BackendError`.
+2. Otherwise the usual library folders are searched, newest version first, and the first
+   usable one is exported as ``DRJIT_LIBLLVM_PATH``.
+3. If ``drjit`` was imported before diffenv, the libLLVM already mapped into the process
+   (``/proc/self/maps``) is checked instead, since it can no longer be changed.
+
+Nothing here prints; failures are one :class:`BackendError` sentence naming the fix.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+import sys
+
+__all__ = ["BackendError", "configure_llvm", "select_variant", "find_libllvm", "libllvm_version"]
+
+#: LLVM versions that load but crash Dr.Jit 1.5's code generation (measured on Debian 12).
+BROKEN_LLVM = (15, 16)
+#: Dr.Jit 1.5 refuses anything older ("requires LLVM 15 or newer for opaque pointers").
+MIN_LLVM = 15
+FIX = ("install libLLVM 19 (Debian/Ubuntu: `apt-get install libllvm19`, or run `make setup`) "
+       "and point DRJIT_LIBLLVM_PATH at it, e.g. "
+       "DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
+
+_SEARCH_GLOBS = (
+    "/usr/lib/x86_64-linux-gnu/libLLVM*.so*",
+    "/usr/lib/aarch64-linux-gnu/libLLVM*.so*",
+    "/usr/lib64/libLLVM*.so*",
+    "/usr/lib/libLLVM*.so*",
+    "/usr/local/lib/libLLVM*.so*",
+    "/usr/lib/llvm-*/lib/libLLVM*.so*",
+    "/usr/lib64/llvm*/lib/libLLVM*.so*",
+    "/opt/homebrew/opt/llvm/lib/libLLVM*.dylib",
+    "/usr/local/opt/llvm/lib/libLLVM*.dylib",
+)
+
+BACKENDS = ("llvm", "cuda")
+
+
+class BackendError(RuntimeError):
+    """No usable Dr.Jit backend (broken or missing libLLVM, unknown or unavailable backend)."""
+
+
+def libllvm_version(path: str) -> int | None:
+    """Major LLVM version of a library file, read from its name (or its symlink target's).
+
+    Recognises ``libLLVM-19.so``, ``libLLVM.so.19.1``, ``libLLVM-19.0.1.so`` and
+    ``/usr/lib/llvm-19/lib/libLLVM.so``. Returns ``None`` when the name says nothing.
+    """
+    for candidate in (path, os.path.realpath(path)):
+        name = os.path.basename(candidate)
+        match = (re.match(r"libLLVM-(\d+)", name) or re.match(r"libLLVM\.so\.(\d+)", name)
+                 or re.match(r"libLLVM\.(\d+)\.dylib", name))
+        if match:
+            return int(match.group(1))
+        match = re.search(r"llvm-(\d+)", candidate)
+        if match:
+            return int(match.group(1))
+    return None
+
+
+def usable(version: int | None) -> bool:
+    """True if Dr.Jit 1.5 is known or expected to run on this libLLVM major version."""
+    return version is None or (version >= MIN_LLVM and version not in BROKEN_LLVM)
+
+
+def _describe(version: int | None) -> str:
+    if version is None:
+        return "an unknown version"
+    if version < MIN_LLVM:
+        return f"libLLVM {version}, which Dr.Jit 1.5 refuses as too old"
+    return f"libLLVM {version}, which aborts Dr.Jit 1.5 ('LLVM ERROR: Cannot select: fminimum')"
+
+
+def find_libllvm(globs=_SEARCH_GLOBS) -> tuple[str | None, list[tuple[str, int | None]]]:
+    """Search the usual folders; return (newest usable path or None, every candidate seen)."""
+    seen: dict[str, tuple[str, int | None]] = {}
+    for pattern in globs:
+        for path in glob.glob(pattern):
+            if os.path.isfile(path):
+                real = os.path.realpath(path)
+                seen.setdefault(real, (path, libllvm_version(path)))
+    found = sorted(seen.values(), key=lambda pv: (pv[1] or 0), reverse=True)
+    for path, version in found:
+        if version is not None and usable(version):
+            return path, found
+    return None, found
+
+
+def _loaded_libllvm() -> str | None:
+    """The libLLVM mapped into this process (Linux only), or None."""
+    try:
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as maps:
+            for line in maps:
+                if "libLLVM" in line:
+                    return line.split()[-1]
+    except OSError:
+        pass
+    return None
+
+
+def configure_llvm(environ=os.environ, globs=_SEARCH_GLOBS) -> str | None:
+    """Make sure Dr.Jit will load (or has loaded) a usable libLLVM; return its path.
+
+    Raises:
+        BackendError: only broken or no libLLVM versions exist, ``DRJIT_LIBLLVM_PATH`` names a
+            broken one, or ``drjit`` was already imported with a broken one.
+    """
+    if "drjit" in sys.modules:
+        import drjit as dr
+        dr.has_backend(dr.JitBackend.LLVM)   # waits for Dr.Jit's asynchronous LLVM init
+        loaded = _loaded_libllvm()
+        if loaded is not None and not usable(libllvm_version(loaded)):
+            raise BackendError(
+                f"drjit was imported before diffenv and loaded {loaded} "
+                f"({_describe(libllvm_version(loaded))}); import diffenv first, or {FIX}.")
+        return loaded
+
+    user_path = environ.get("DRJIT_LIBLLVM_PATH")
+    if user_path:
+        if not os.path.exists(user_path):
+            raise BackendError(f"DRJIT_LIBLLVM_PATH={user_path!r} does not exist; {FIX}.")
+        version = libllvm_version(user_path)
+        if not usable(version):
+            raise BackendError(
+                f"DRJIT_LIBLLVM_PATH={user_path!r} is {_describe(version)}; {FIX}.")
+        return user_path
+
+    path, seen = find_libllvm(globs)
+    if path is None:
+        if environ.get("DIFFENV_BACKEND", "").strip().lower() == "cuda":
+            return None   # the CUDA backend needs no libLLVM
+        found = ", ".join(f"{p} ({_describe(v)})" for p, v in seen) or "no libLLVM at all"
+        raise BackendError(f"no libLLVM usable by Dr.Jit 1.5 was found (found: {found}); {FIX}.")
+    environ["DRJIT_LIBLLVM_PATH"] = path
+    return path
+
+
+def select_variant(backend: str | None = None) -> str:
+    """Set (or keep) a Mitsuba ``*_ad_rgb`` variant and return its name.
+
+    Args:
+        backend: ``"llvm"``, ``"cuda"`` or ``None``. ``None`` reads ``DIFFENV_BACKEND``; if that is
+            unset too, a variant the caller already set (an ``*_ad_rgb`` one) is kept, else CUDA
+            is used when a usable GPU is present and LLVM otherwise.
+
+    Raises:
+        BackendError: unknown backend name, or the requested backend is not available here.
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    source = "backend"
+    if backend is None:
+        env = os.environ.get("DIFFENV_BACKEND", "").strip().lower()
+        if env:
+            backend, source = env, "DIFFENV_BACKEND"
+    if backend is not None:
+        backend = backend.strip().lower()
+        if backend not in BACKENDS:
+            raise BackendError(f"{source}={backend!r} is not a backend; allowed: "
+                               f"{', '.join(BACKENDS)}.")
+    current = mi.variant()
+    if backend is None:
+        if current is not None and current.endswith("_ad_rgb"):
+            return current
+        backend = "cuda" if dr.has_backend(dr.JitBackend.CUDA) else "llvm"
+    jit_backend = dr.JitBackend.CUDA if backend == "cuda" else dr.JitBackend.LLVM
+    if not dr.has_backend(jit_backend):
+        why = ("no CUDA device or driver was found" if backend == "cuda"
+               else f"Dr.Jit could not start its LLVM backend; {FIX}")
+        raise BackendError(f"{source}={backend!r} is not available: {why}.")
+    variant = f"{backend}_ad_rgb"
+    if current != variant:
+        mi.set_variant(variant)
+    return variant
