@@ -115,14 +115,22 @@ def _loaded_libllvm() -> str | None:
     return None
 
 
-def configure_llvm(environ=os.environ, globs=_SEARCH_GLOBS) -> str | None:
+def configure_llvm(environ=os.environ, globs=_SEARCH_GLOBS,
+                   drjit_imported: bool | None = None) -> str | None:
     """Make sure Dr.Jit will load (or has loaded) a usable libLLVM; return its path.
+
+    Args:
+        environ: the environment to read and update (``os.environ``; tests pass a dict).
+        globs: where to search for ``libLLVM`` (tests pass a temporary folder).
+        drjit_imported: whether ``drjit`` is already imported (default: look in ``sys.modules``).
 
     Raises:
         BackendError: only broken or no libLLVM versions exist, ``DRJIT_LIBLLVM_PATH`` names a
             broken one, or ``drjit`` was already imported with a broken one.
     """
-    if "drjit" in sys.modules:
+    if drjit_imported is None:
+        drjit_imported = "drjit" in sys.modules
+    if drjit_imported:
         import drjit as dr
         dr.has_backend(dr.JitBackend.LLVM)   # waits for Dr.Jit's asynchronous LLVM init
         loaded = _loaded_libllvm()

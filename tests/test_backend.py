@@ -1,0 +1,143 @@
+"""libLLVM discovery and backend selection (diffenv/_backend.py).
+
+The in-process tests drive :func:`configure_llvm` with fake library files in a temporary folder;
+the subprocess tests check the real behaviour of ``import diffenv`` in a fresh interpreter, where
+Dr.Jit has not been imported yet.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import drjit as dr
+import pytest
+
+from diffenv._backend import (BackendError, configure_llvm, find_libllvm, libllvm_version,
+                              select_variant)
+
+
+def _fake_libs(tmp_path, names):
+    for name in names:
+        (tmp_path / name).write_bytes(b"\x7fELF fake")
+    return (str(tmp_path / "libLLVM*.so*"),)
+
+
+def _run(code, **env):
+    """Run ``code`` in a fresh interpreter with the given extra environment."""
+    full_env = {k: v for k, v in os.environ.items() if k not in ("DRJIT_LIBLLVM_PATH",
+                                                                 "DIFFENV_BACKEND")}
+    full_env.update(env)
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=full_env,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test01_version_from_file_name():
+    """Every spelling of a libLLVM file name used by Debian, Fedora and Homebrew is parsed."""
+    assert libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM-19.so") == 19
+    assert libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19
+    assert libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1") == 15
+    assert libllvm_version("/usr/lib/llvm-18/lib/libLLVM.so") == 18
+    assert libllvm_version("/opt/homebrew/opt/llvm/lib/libLLVM.dylib") is None
+
+
+def test02_search_prefers_newest_usable(tmp_path):
+    """With 14, 15, 16 and 19 present, the search picks 19 and reports all four."""
+    globs = _fake_libs(tmp_path, ["libLLVM-14.so", "libLLVM-15.so", "libLLVM-16.so",
+                                  "libLLVM.so.19.1"])
+    path, seen = find_libllvm(globs)
+    assert path is not None and libllvm_version(path) == 19, path
+    assert sorted(v for _, v in seen) == [14, 15, 16, 19]
+
+
+def test03_only_broken_versions_raise_one_clear_error(tmp_path):
+    """Only 14/15/16 present: BackendError names each version found and the fix (libllvm19)."""
+    globs = _fake_libs(tmp_path, ["libLLVM-14.so", "libLLVM-15.so"])
+    env = {}
+    with pytest.raises(BackendError, match=r"(?s)libLLVM 15.*fminimum.*apt-get install libllvm19"):
+        configure_llvm(env, globs, drjit_imported=False)
+    assert "DRJIT_LIBLLVM_PATH" not in env
+
+
+def test04_search_exports_the_path(tmp_path):
+    """A usable library found by the search is exported as DRJIT_LIBLLVM_PATH for Dr.Jit."""
+    globs = _fake_libs(tmp_path, ["libLLVM-15.so", "libLLVM-19.so"])
+    env = {}
+    path = configure_llvm(env, globs, drjit_imported=False)
+    assert env["DRJIT_LIBLLVM_PATH"] == path and path.endswith("libLLVM-19.so")
+
+
+def test05_user_path_honoured_or_refused(tmp_path):
+    """DRJIT_LIBLLVM_PATH: a usable version is kept as is; a broken or missing one is refused."""
+    _fake_libs(tmp_path, ["libLLVM-15.so", "libLLVM-19.so"])
+    good = str(tmp_path / "libLLVM-19.so")
+    assert configure_llvm({"DRJIT_LIBLLVM_PATH": good}, (), drjit_imported=False) == good
+    with pytest.raises(BackendError, match=r"DRJIT_LIBLLVM_PATH=.*libLLVM-15.so.*is libLLVM 15"):
+        configure_llvm({"DRJIT_LIBLLVM_PATH": str(tmp_path / "libLLVM-15.so")}, (),
+                       drjit_imported=False)
+    with pytest.raises(BackendError, match="does not exist"):
+        configure_llvm({"DRJIT_LIBLLVM_PATH": str(tmp_path / "nope.so")}, (),
+                       drjit_imported=False)
+
+
+def test06_import_with_broken_user_path_fails_cleanly(tmp_path):
+    """`import diffenv` with DRJIT_LIBLLVM_PATH on libLLVM 15 raises BackendError instead of letting
+    LLVM abort the process (exit 134) inside Dr.Jit."""
+    fake = tmp_path / "libLLVM-15.so"
+    fake.write_bytes(b"\x7fELF fake")
+    result = _run("""
+        try:
+            import diffenv
+        except Exception as e:
+            print(type(e).__name__, e)
+            raise SystemExit(3)
+    """, DRJIT_LIBLLVM_PATH=str(fake))
+    assert result.returncode == 3, (result.returncode, result.stdout, result.stderr)
+    assert result.stdout.startswith("BackendError") and "libllvm19" in result.stdout, result.stdout
+    assert "drjit" not in result.stdout.split(":")[0]
+
+
+def test07_import_finds_a_working_llvm_by_itself():
+    """In a fresh process without DRJIT_LIBLLVM_PATH, `import diffenv` picks a libLLVM on which
+    dr.minimum (the operation that crashes libLLVM 15/16) compiles and runs."""
+    result = _run("""
+        import os, diffenv, drjit as dr, mitsuba as mi
+        x = dr.minimum(mi.Float(1, 2, 3), 2.0)
+        print(mi.variant(), os.environ.get("DRJIT_LIBLLVM_PATH", ""), x)
+    """)
+    assert result.returncode == 0, result.stderr
+    variant, _, values = result.stdout.strip().split(" ", 2)
+    assert variant.endswith("_ad_rgb") and values == "[1, 2, 2]", result.stdout
+
+
+def test08_callers_variant_is_kept():
+    """A caller who set an *_ad_rgb variant before importing diffenv keeps it; a non-AD variant is
+    replaced by an AD one (diffenv needs gradients)."""
+    result = _run("""
+        import mitsuba as mi
+        mi.set_variant("llvm_ad_rgb")
+        import diffenv
+        print(mi.variant())
+    """)
+    assert result.returncode == 0 and result.stdout.strip() == "llvm_ad_rgb", result.stderr
+    result = _run("""
+        import mitsuba as mi
+        mi.set_variant("scalar_rgb")
+        import diffenv
+        print(mi.variant())
+    """)
+    assert result.returncode == 0 and result.stdout.strip().endswith("_ad_rgb"), result.stderr
+
+
+def test09_backend_names_are_checked(monkeypatch):
+    """Unknown backend names (argument or DIFFENV_BACKEND) raise BackendError listing the allowed
+    ones; an unavailable CUDA backend says so instead of failing inside Dr.Jit."""
+    with pytest.raises(BackendError, match=r"backend='metal' is not a backend; allowed: llvm, cuda"):
+        select_variant("metal")
+    monkeypatch.setenv("DIFFENV_BACKEND", "vulkan")
+    with pytest.raises(BackendError, match=r"DIFFENV_BACKEND='vulkan' is not a backend"):
+        select_variant()
+    monkeypatch.delenv("DIFFENV_BACKEND")
+    if not dr.has_backend(dr.JitBackend.CUDA):
+        with pytest.raises(BackendError, match="no CUDA device"):
+            select_variant("cuda")
