@@ -16,6 +16,7 @@ _select_variant()
 
 from .errors import ImageError, SceneError   # noqa: E402
 from .maps import CubeMap, CylinderMap, EnvironmentMap, LatLongMap, SphereMap   # noqa: E402
+from .shading import HeightMap, NormalMap, SurfacePerturbation   # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -31,4 +32,5 @@ def set_backend(backend: str | None = None) -> str:
 __all__ = [
     "BackendError", "SceneError", "ImageError", "set_backend",
     "EnvironmentMap", "CubeMap", "SphereMap", "LatLongMap", "CylinderMap",
+    "HeightMap", "NormalMap", "SurfacePerturbation",
 ]

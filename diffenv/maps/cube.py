@@ -1,0 +1,392 @@
+"""OpenGL cube maps: six square faces, exact GL face selection, seamless bilinear filtering.
+
+Conventions (each one is pinned by ``tests/test_cube.py``)
+-----------------------------------------------------------
+**Storage.** ``data`` is ``[6, N, N, C]`` (C = 1 or 3, float32 linear radiance), faces in the
+order +X, −X, +Y, −Y, +Z, −Z (indices 0..5), the order of OpenGL, D3D, Vulkan, Metal, WebGPU
+and nvdiffrast. Within a face, row 0 is the first row of the face image *as stored* (a PNG's
+top row), exactly as WebGL's ``texImage2D`` uploads a face, and texel (row, col) has its centre
+at ``t = (row + ½)/N``, ``s = (col + ½)/N``.
+
+**Face selection and (s, t)** (OpenGL 4.2 compatibility spec §3.10.10, Table 3.23; the same
+table is in Mesa's ``choose_cube_face``, src/mesa/swrast/s_texfilter.c). The major axis is the
+component of r = (rx, ry, rz) with the largest magnitude, ma its value:
+
+======== ============= ====== ====== ======
+ major    face (index)   sc     tc     ma
+======== ============= ====== ====== ======
+ +rx      +X (0)         −rz    −ry    rx
+ −rx      −X (1)         +rz    −ry    rx
+ +ry      +Y (2)         +rx    +rz    ry
+ −ry      −Y (3)         +rx    −rz    ry
+ +rz      +Z (4)         +rx    −ry    rz
+ −rz      −Z (5)         −rx    −ry    rz
+======== ============= ====== ====== ======
+
+``s = (sc/|ma| + 1)/2``, ``t = (tc/|ma| + 1)/2``; texel (row, col) = (⌊t·N⌋, ⌊s·N⌋).
+The inverse (:func:`cube_direction`), with sc = 2s − 1 and tc = 2t − 1:
++X (1, −tc, −sc), −X (−1, −tc, sc), +Y (sc, 1, tc), −Y (sc, −1, −tc), +Z (sc, −tc, 1),
+−Z (−sc, −tc, −1).
+
+**Ties** (edges and corners; the spec leaves them to the implementation): priority X > Y > Z,
+as nvdiffrast's ``indexCubeMap`` and Mesa 7's ``choose_cube_face``: the Z face is taken only if
+|rz| > max(|rx|, |ry|), else the Y face if |ry| > |rx|, else the X face. The sign test is
+``>= 0`` (``rx >= 0`` → +X, ``ry >= 0`` → +Y, ``rz >= 0`` → +Z), so −0.0 counts as positive; a
+selected major component is exactly zero only for the zero vector, which :meth:`lookup` maps to
+black and :func:`cube_face_uv` maps to face +X, s = t = ½.
+
+**Handedness warning.** The GL table is left-handed (inherited from RenderMan): standing at the
+centre looking down +Z with +Y up, s grows toward +X, which is screen-*left* in a right-handed
+world. GL face images therefore look mirrored when drawn in a right-handed frame, and so does
+the horizontal cross of :meth:`CubeMap.to_cross`. This is the usual "my cube map is flipped"
+report (NVlabs/nvdiffrast#173, KhronosGroup/glTF-Sample-Viewer#213). diffenv keeps the GL
+table exactly and does not flip anything.
+
+**Filtering.** ``filter="nearest"`` clamps to the edge of the selected face. ``filter="linear"``
+is ``GL_TEXTURE_CUBE_MAP_SEAMLESS`` (spec §3.10.10, end; ARB_seamless_cube_map): bilinear over
+x = s·N − ½, y = t·N − ½; a tap beyond a face edge is the corresponding texel of the
+neighbouring face, found by re-projecting the tap's texel centre: form its (sc, tc) (which is
+out of range by one texel), take the direction from the inverse table, re-select the face with
+the same tie rule and floor. This rule reproduces nvdiffrast's ``wrapCubeMap`` tables exactly
+(conventions.md §1.3, checked there for N = 1, 2, 3, 4, 8, 16). It is evaluated here in exact
+integer arithmetic (texel centres times N are integers), so it holds for any N, with no float
+rounding near the floor. A tap beyond the edge in *both* axes (near a cube corner) is replaced
+by the mean of the three other taps, the spec's recommended method; automatic differentiation
+then splits that tap's gradient 1/3 to each.
+Gradients flow to ``data`` (through the gathers) and to the direction (through the bilinear
+weights, with the face held fixed), as in nvdiffrast's ``indexCubeMapGrad``.
+
+**Horizontal cross** (:meth:`CubeMap.from_cross`, :meth:`CubeMap.to_cross`): a ``[3N, 4N, C]``
+image of 4 × 3 cells; middle row −X, +Z, +X, −Z; +Y above +Z; −Y below +Z; the other six cells
+are unused (zero). With the GL table the faces go into the cross *as stored, unrotated*: every
+shared edge of adjacent cells is the same cube edge with the same orientation (derived from
+the table: e.g. +Y's last row (t = 1: rz = ry) and +Z's first row (t = 0: ry = rz) are both the
+edge y = z > 0, with s running toward +x on both; likewise −Z's right edge meets −X's left edge
+when the middle row wraps around), which the tests verify numerically.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from . import _sampling
+from .base import EnvironmentMap
+
+#: Face names in storage order.
+FACE_NAMES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+
+#: The seed's room (Angel & Shreiner, WebGL cube-map example): one solid colour per wall,
+#: in face order +X red, −X green, +Y blue, −Y cyan, +Z yellow, −Z magenta.
+SEED_ROOM_COLORS = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0),
+                    (0.0, 1.0, 1.0), (1.0, 1.0, 0.0), (1.0, 0.0, 1.0))
+
+#: (cell row, cell column) of each face in the horizontal cross, in face order.
+CROSS_CELLS = ((1, 2), (1, 0), (0, 1), (2, 1), (1, 1), (1, 3))
+
+#: Largest face resolution: gathers index the flat tensor with 32-bit unsigned offsets, which
+#: reach 6·N²·C (C ≤ 3), below 2³² for N ≤ 15000 (the integer re-projection's 2·N·(N + 2)
+#: stays far below 2³¹ there). Such a map would hold 16 GB of float32 texels anyway.
+MAX_RESOLUTION = 15000
+
+
+# ------------------------------------------------------------------------------------------
+#  The GL table, written once for any array type (float directions, integer texel centres)
+# ------------------------------------------------------------------------------------------
+
+def _select_face(x, y, z):
+    """Major axis of (x, y, z) with the X > Y > Z tie rule, and the table's (sc, tc, |ma|).
+
+    Type-generic: only comparisons, negation and ``dr.select``, so the same code selects the
+    face of float directions and of the integer texel-centre directions used for seamless
+    filtering. Returns ``(face: UInt32, sc, tc, ma)`` with ``ma = |major component|``.
+    """
+    ax, ay, az = dr.abs(x), dr.abs(y), dr.abs(z)
+    pick_z = az > dr.maximum(ax, ay)
+    pick_y = ~pick_z & (ay > ax)
+    pick_x = ~(pick_z | pick_y)
+    positive = dr.select(pick_x, x >= 0, dr.select(pick_y, y >= 0, z >= 0))
+    face = (dr.select(pick_x, mi.UInt32(0), dr.select(pick_y, mi.UInt32(2), mi.UInt32(4)))
+            + dr.select(positive, mi.UInt32(0), mi.UInt32(1)))
+    sc = dr.select(pick_x, dr.select(positive, -z, z),
+                   dr.select(pick_y, x, dr.select(positive, x, -x)))
+    tc = dr.select(pick_y, dr.select(positive, z, -z), -y)
+    ma = dr.select(pick_x, ax, dr.select(pick_y, ay, az))
+    return face, sc, tc, ma
+
+
+def _face_direction(face, sc, tc, one):
+    """Inverse table: the (unnormalised) direction of face coordinates (sc, tc) in [−1, 1]
+    scaled by ``one`` (1 for floats; N for integer texel centres, see :func:`_neighbour_texel`)."""
+    axis = face >> 1
+    negative = (face & 1) == 1
+    sign = dr.select(negative, -one, one)
+    on_x, on_y = axis == 0, axis == 1
+    x = dr.select(on_x, sign, dr.select(on_y, sc, dr.select(negative, -sc, sc)))
+    y = dr.select(on_y, sign, -tc)
+    z = dr.select(on_x, dr.select(negative, sc, -sc),
+                  dr.select(on_y, dr.select(negative, -tc, tc), sign))
+    return x, y, z
+
+
+def cube_face_uv(d: mi.Vector3f) -> tuple[mi.UInt32, mi.Float, mi.Float]:
+    """Face index and (s, t) of direction(s) ``d`` by the GL table (module docstring).
+
+    Args:
+        d (mi.Vector3f): directions of any non-zero length (only ratios matter).
+
+    Returns:
+        ``(face, s, t)``: ``mi.UInt32`` face index in 0..5 (order +X, −X, +Y, −Y, +Z, −Z) and
+        ``mi.Float`` coordinates in [0, 1]. Zero, NaN and infinite directions give face 0,
+        s = t = ½ (and no NaN gradient). Differentiable in ``d`` with the face held fixed.
+    """
+    d = mi.Vector3f(d)
+    face, sc, tc, ma = _select_face(d.x, d.y, d.z)
+    valid = dr.isfinite(d.x) & dr.isfinite(d.y) & dr.isfinite(d.z) & (ma > 0)
+    inv_ma = dr.rcp(dr.select(valid, ma, 1))
+    s = dr.select(valid, (sc * inv_ma + 1) * 0.5, 0.5)
+    t = dr.select(valid, (tc * inv_ma + 1) * 0.5, 0.5)
+    return dr.select(valid, face, 0), s, t
+
+
+def cube_direction(face, s, t) -> mi.Vector3f:
+    """Inverse of :func:`cube_face_uv`: the unnormalised direction of face coordinates.
+
+    Args:
+        face (mi.UInt32 | int): face index 0..5 (+X, −X, +Y, −Y, +Z, −Z).
+        s (mi.Float | float), t (mi.Float | float): face coordinates in [0, 1].
+
+    Returns:
+        mi.Vector3f: the point (sc, tc) of the face of the cube [−1, 1]³, sc = 2s − 1,
+        tc = 2t − 1 (so its largest component has magnitude 1).
+    """
+    face = mi.UInt32(face)
+    sc, tc = mi.Float(s) * 2 - 1, mi.Float(t) * 2 - 1
+    return mi.Vector3f(*_face_direction(face, sc, tc, mi.Float(1)))
+
+
+def _neighbour_texel(face: mi.UInt32, col: mi.Int32, row: mi.Int32, n: int) -> mi.UInt32:
+    """Flat index of the texel that (face, row, col) denotes, seamlessly across edges.
+
+    ``col`` and ``row`` may each lie one texel outside [0, N) (not both: corner taps are
+    handled by the caller). The texel centre times N has integer face coordinates
+    (2·col + 1 − N, 2·row + 1 − N) and major component N, so the re-projection rule of the
+    module docstring runs in exact integer arithmetic: re-select the face of that integer
+    direction, then ⌊N·(sc' + ma')/(2·ma')⌋ (all terms non-negative). For a tap inside the
+    face this returns the tap itself (|sc|, |tc| < N keeps the face).
+    """
+    x, y, z = _face_direction(face, 2 * col + (1 - n), 2 * row + (1 - n), mi.Int32(n))
+    new_face, sc, tc, ma = _select_face(x, y, z)
+    new_col = dr.minimum((n * (sc + ma)) // (2 * ma), n - 1)
+    new_row = dr.minimum((n * (tc + ma)) // (2 * ma), n - 1)
+    return new_face * (n * n) + mi.UInt32(new_row) * n + mi.UInt32(new_col)
+
+
+# ------------------------------------------------------------------------------------------
+#  The map
+# ------------------------------------------------------------------------------------------
+
+class CubeMap(EnvironmentMap):
+    """An OpenGL cube map (``GL_TEXTURE_CUBE_MAP``, seamless), conventions in the module doc.
+
+    .. code-block:: python
+
+        env = CubeMap.from_colors()                 # the seed's room: one colour per wall
+        env.lookup(mi.Vector3f(1, 0, 0))            # -> red (+X wall)
+        env = CubeMap(np_faces)                     # [6, N, N, 3] float32, +X..-Z
+        dr.enable_grad(env.data); dr.backward(dr.sum(env.lookup(dirs))); dr.grad(env.data)
+
+    Args:
+        data (mi.TensorXf | numpy.ndarray): ``[6, N, N, C]`` float32 texels, C = 1 or 3, faces
+            in the order +X, −X, +Y, −Y, +Z, −Z, row 0 = the face image's top row. A
+            grad-enabled ``mi.TensorXf`` is used as is, so gradients reach it.
+        filter (str): ``"linear"`` (seamless bilinear, default) or ``"nearest"``.
+        to_world: rotation from the cube map's frame to world space (default identity).
+
+    Raises:
+        ValueError: ``data`` not ``[6, N, N, C]`` (2-D data, 5 faces, non-square faces,
+            C not 1 or 3), non-finite data or an unknown filter. TypeError: non-float data.
+
+    Zero-length, NaN and infinite lookup directions return black with no (NaN) gradient.
+    """
+
+    SHAPE_DOC = "[6, N, N, C]"
+
+    def _check_shape(self, owner: str, shape: tuple) -> None:
+        expected = f"{owner}: expected data of shape {self.SHAPE_DOC} (6 square faces " \
+                   f"+X, -X, +Y, -Y, +Z, -Z; C = 1 or 3), got {list(shape)}"
+        if len(shape) != 4:
+            raise ValueError(f"{expected} ({len(shape)}-D data; a single face or image must "
+                             f"be split into faces, e.g. with CubeMap.from_cross)")
+        if shape[0] != 6:
+            raise ValueError(f"{expected} ({shape[0]} faces, need exactly 6)")
+        if shape[1] != shape[2]:
+            raise ValueError(f"{expected} (faces are {shape[1]}x{shape[2]}, must be square)")
+        if not 1 <= shape[1] <= MAX_RESOLUTION:
+            raise ValueError(f"{expected} (face resolution must be in 1..{MAX_RESOLUTION})")
+
+    @property
+    def resolution(self) -> int:
+        """N, the edge length of a face in texels."""
+        return int(self.shape[1])
+
+    # ---- lookup -----------------------------------------------------------------------
+
+    def _lookup_local(self, d: mi.Vector3f, active: mi.Bool) -> mi.Color3f:
+        n = self.resolution
+        face, sc, tc, ma = _select_face(d.x, d.y, d.z)
+        inv_ma = dr.rcp(ma)      # ma ≥ 1/√3 for a unit direction
+        # Clamp by select, not dr.clip, so rounding at s = 1 keeps the gradient w.r.t. d.
+        s = _clamp_unit((sc * inv_ma + 1) * 0.5)
+        t = _clamp_unit((tc * inv_ma + 1) * 0.5)
+
+        if self.filter == "nearest":
+            # CLAMP_TO_EDGE within the selected face (spec: NEAREST ignores seamless mode).
+            face_base = face * (n * n)
+            col = mi.UInt32(_sampling.wrap_index(dr.floor(s * n), n, "clamp"))
+            row = mi.UInt32(_sampling.wrap_index(dr.floor(t * n), n, "clamp"))
+            return _sampling.fetch(self._data, face_base + row * n + col, self.channels, active)
+
+        # ---- seamless bilinear: 4 taps, each one gather at a computed texel index ----
+        x, y = s * n - 0.5, t * n - 0.5
+        x0, y0 = dr.floor(x), dr.floor(y)
+        fx, fy = x - x0, y - y0
+        col0, row0 = mi.Int32(x0), mi.Int32(y0)
+        taps = ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
+                (0, 1, (1 - fx) * fy), (1, 1, fx * fy))
+
+        indices, weights, corners = [], [], []
+        lost = mi.Float(0)     # weight of the tap outside the face in both axes, if any
+        for dc, dr_, weight in taps:
+            col, row = col0 + dc, row0 + dr_
+            corner = ((col < 0) | (col >= n)) & ((row < 0) | (row >= n))
+            indices.append(_neighbour_texel(face, col, row, n))
+            weights.append(weight)
+            corners.append(corner)
+            lost += dr.select(corner, weight, 0)
+
+        # Spec's recommended corner rule: the missing tap is the mean of the other three, so
+        # each of them gains a third of its weight (at most one tap of four can be a corner).
+        result = mi.Color3f(0)
+        for index, weight, corner in zip(indices, weights, corners):
+            w = dr.select(corner, 0, weight + lost * (1.0 / 3.0))
+            result += w * _sampling.fetch(self._data, index, self.channels, active & ~corner)
+        return result
+
+    @classmethod
+    def _texel_directions(cls, shape: tuple, fx: float, fy: float) -> mi.Vector3f:
+        n = int(shape[1])
+        index = dr.arange(mi.UInt32, 6 * n * n)
+        face = index // (n * n)
+        within = index - face * (n * n)
+        row = within // n
+        col = within - row * n
+        d = cube_direction(face, (mi.Float(col) + fx) / n, (mi.Float(row) + fy) / n)
+        return dr.normalize(d)     # |d| ≥ 1 on the cube surface: no zero division
+
+    # ---- constructors -----------------------------------------------------------------
+
+    @classmethod
+    def from_colors(cls, six_rgb=SEED_ROOM_COLORS, filter: str = "nearest", to_world=None
+                    ) -> "CubeMap":
+        """A room of six solid walls: 1×1 faces (the seed's WebGL example).
+
+        Args:
+            six_rgb (array-like): ``[6, 3]`` (or ``[6, 1]``, ``[6]`` for grey) wall colours in
+                face order +X, −X, +Y, −Y, +Z, −Z; default :data:`SEED_ROOM_COLORS`.
+            filter (str): ``"nearest"`` (default: each wall is exactly one colour) or
+                ``"linear"`` (seamless blending toward the edges).
+            to_world: optional map-to-world rotation.
+        """
+        owner = "CubeMap.from_colors()"
+        colors = np.asarray(six_rgb)
+        if not np.issubdtype(colors.dtype, np.number) or colors.dtype == np.bool_:
+            raise TypeError(f"{owner}: six_rgb must be numeric colours, got dtype {colors.dtype}")
+        if colors.ndim == 1:
+            colors = colors[:, None]
+        if colors.ndim != 2 or colors.shape[0] != 6 or colors.shape[1] not in (1, 3):
+            raise ValueError(f"{owner}: expected six_rgb of shape [6, 3] (or [6, 1], [6]; one "
+                             f"colour per face +X, -X, +Y, -Y, +Z, -Z), got "
+                             f"{list(np.shape(six_rgb))}")
+        data = colors.astype(np.float32).reshape(6, 1, 1, colors.shape[1])
+        return cls(data, filter=filter, to_world=to_world)
+
+    @classmethod
+    def from_faces(cls, faces, filter: str = "linear", to_world=None) -> "CubeMap":
+        """A cube map from six face images ``[N, N, C]`` in the order +X, −X, +Y, −Y, +Z, −Z.
+
+        Each face is used as stored: its first row is row 0 (t = 0), as WebGL uploads it.
+        """
+        owner = "CubeMap.from_faces()"
+        if isinstance(faces, (str, bytes)) or not hasattr(faces, "__len__") or len(faces) != 6:
+            got = type(faces).__name__ if not hasattr(faces, "__len__") else f"{len(faces)} items"
+            raise ValueError(f"{owner}: expected faces as a sequence of 6 arrays [N, N, C] "
+                             f"(+X, -X, +Y, -Y, +Z, -Z), got {got}")
+        arrays = [np.asarray(face) for face in faces]
+        shapes = [list(a.shape) for a in arrays]
+        for k, array in enumerate(arrays):
+            if array.ndim != 3 or array.shape[0] != array.shape[1]:
+                raise ValueError(f"{owner}: face {k} ({FACE_NAMES[k]}) must have shape "
+                                 f"[N, N, C] with square faces, got {shapes[k]}")
+            if array.shape != arrays[0].shape:
+                raise ValueError(f"{owner}: all faces must have the same shape; face 0 (+X) is "
+                                 f"{shapes[0]}, face {k} ({FACE_NAMES[k]}) is {shapes[k]}")
+        return cls(np.stack(arrays), filter=filter, to_world=to_world)
+
+    @classmethod
+    def from_cross(cls, image, filter: str = "linear", to_world=None) -> "CubeMap":
+        """A cube map from a horizontal-cross image ``[3N, 4N, C]`` (layout: module docstring).
+
+        Faces are cut out unrotated; the six unused cells are ignored.
+        """
+        owner = "CubeMap.from_cross()"
+        image = np.asarray(image)
+        if image.ndim != 3 or image.shape[0] % 3 or image.shape[1] != image.shape[0] // 3 * 4 \
+                or image.shape[0] == 0:
+            raise ValueError(f"{owner}: expected a horizontal-cross image of shape [3N, 4N, C] "
+                             f"(4 x 3 cells of N x N), got {list(image.shape)}")
+        n = image.shape[0] // 3
+        faces = [image[r * n:(r + 1) * n, c * n:(c + 1) * n] for r, c in CROSS_CELLS]
+        return cls(np.stack(faces), filter=filter, to_world=to_world)
+
+    @classmethod
+    def from_face_files(cls, paths, filter: str = "linear", to_world=None) -> "CubeMap":
+        """A cube map from six image files (order +X, −X, +Y, −Y, +Z, −Z), read as linear float
+        by :func:`diffenv.io.read_image` (so sRGB PNGs are linearised there)."""
+        from .. import io     # lazy: image libraries are only needed when files are read
+        if isinstance(paths, (str, bytes)) or not hasattr(paths, "__len__") or len(paths) != 6:
+            raise ValueError(f"CubeMap.from_face_files(): expected 6 paths (+X, -X, +Y, -Y, "
+                             f"+Z, -Z), got {paths!r}")
+        return cls.from_faces([io.read_image(p) for p in paths], filter=filter,
+                              to_world=to_world)
+
+    @classmethod
+    def from_cross_file(cls, path, filter: str = "linear", to_world=None) -> "CubeMap":
+        """A cube map from a horizontal-cross image file (see :meth:`from_cross`)."""
+        from .. import io     # lazy, as in from_face_files
+        return cls.from_cross(io.read_image(path), filter=filter, to_world=to_world)
+
+    # ---- export -----------------------------------------------------------------------
+
+    def faces(self) -> np.ndarray:
+        """The texels as a float32 numpy array ``[6, N, N, C]`` (one host transfer)."""
+        return np.asarray(self._data.numpy(), dtype=np.float32).reshape(self.shape)
+
+    def to_cross(self) -> np.ndarray:
+        """The faces laid out as a horizontal cross ``[3N, 4N, C]`` float32, unused cells 0."""
+        faces = self.faces()
+        n = self.resolution
+        cross = np.zeros((3 * n, 4 * n, self.channels), dtype=np.float32)
+        for face, (r, c) in enumerate(CROSS_CELLS):
+            cross[r * n:(r + 1) * n, c * n:(c + 1) * n] = faces[face]
+        return cross
+
+
+def _clamp_unit(value: mi.Float) -> mi.Float:
+    """Clamp to [0, 1] keeping the derivative at the bounds (rounding pushes s past 1 there)."""
+    return dr.select(value < 0, 0, dr.select(value > 1, 1, value))
+
+
+__all__ = ["CubeMap", "cube_face_uv", "cube_direction", "FACE_NAMES", "SEED_ROOM_COLORS",
+           "CROSS_CELLS"]
