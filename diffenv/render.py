@@ -1,0 +1,363 @@
+"""The differentiable forward model: ``render(scene) -> mi.TensorXf[H, W, 3]`` (linear radiance).
+
+One wavefront of ``width · height · spp`` lanes: primary rays from the camera, Mitsuba's
+``ray_intersect`` for visibility (so every Mitsuba shape and its ``to_world`` work), diffenv's
+shading, then one block reduction over each pixel's ``spp`` consecutive lanes (a box filter).
+
+Conventions
+-----------
+* Camera: Mitsuba's ``perspective`` sensor (mitsuba3@v3.9.1:src/sensors/perspective.cpp and
+  ``perspective_projection`` in include/mitsuba/render/sensor.h). A film position
+  (s_x, s_y) ∈ [0, 1]² (row 0 at the top) maps to the camera-space point
+  (X·tan(fov/2), Y·tan(fov/2), 1) with X = 1 − 2 s_x (camera +x is image *left*, as ``look_at``
+  builds it) and Y = (1 − 2 s_y)·H/W; the ray starts at the near clip plane, exactly as
+  ``sensor.sample_ray`` does (tests/test_render.py compares the two ray by ray).
+* Pixel samples: lane k of pixel p is sample s = k mod spp. When spp is a square k², sample s
+  is jittered inside cell (s mod k, s div k) of a k×k grid (stratified sampling); otherwise the
+  additive recurrence R2 (Roberts 2018, the 2-D golden-ratio sequence, α = (1/g, 1/g²),
+  g³ = g + 1) with a random Cranley–Patterson shift per pixel. Random numbers are TEA hashes of
+  (lane, seed) (``mi.sample_tea_float32``), so a render is deterministic for a seed and the
+  seed is an opaque kernel input (changing it does not recompile). ``jitter=False`` puts each
+  sample at the centre of its stratum (spp = 1: the pixel centre).
+* Shading normal: ``si.sh_frame.n``, or ``obj.bump.normal(si)`` for an object with a bump map.
+* mirror: r = d − 2 (d·n) n (d: the propagation direction), then the environment in r.
+* glass, the *refraction map* of the seed: one interface only (the refracted ray looks the
+  environment up directly, it never leaves the object through a second surface), Snell's law
+  with relative index ior (entering) or 1/ior (leaving, when the ray hits a back face), total
+  internal reflection, and the exact unpolarised dielectric Fresnel reflectance F mixing
+  F·L(r) + (1 − F)·L(t) (see :mod:`diffenv.shading.optics`).
+* diffuse / phong: a local model, no shadows, lit only by the scene's lights (the environment
+  does not light them). Two-sided: the normal is turned toward the viewer. With l the unit
+  direction to the light and E the irradiance it delivers at normal incidence (point: I/r²,
+  directional: the given irradiance), the BRDF is Lambert plus the *normalised modified Phong*
+  lobe (Lafortune & Willems 1994; Mitsuba 0.6's ``phong`` plugin):
+
+      f = color/π + specular·(e + 2)/(2π)·max(0, r_l·v)^e,   r_l = 2 (n·l) n − l,  v = −d,
+      L = Σ_lights f · E · max(0, n·l).
+
+* Misses see the environment in the ray direction. Every environment lookup is multiplied by
+  ``scene.environment_scale``; ``scene.environment = None`` is black.
+
+Leave out what a scene does not need
+------------------------------------
+Shading code is generated from the scene's contents with plain Python conditions on the scene
+(not on lane data): no bump code without a bump map, no refraction without glass, no light loop
+without lights and diffuse/phong objects, no object dispatch with a single object, and no
+environment lookup without an environment. Nothing is ``dr.detach``-ed and nothing is
+grad-enabled here: gradients flow to whatever map tensors the caller grad-enabled
+(environment texels, height texels), and to nothing else. tests/test_kernels.py checks this on
+Dr.Jit's kernel history.
+"""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+
+from .scene import FAR_CLIP, MATERIALS, NEAR_CLIP, Camera, Scene, SceneError
+
+__all__ = ["render", "primary_rays", "sample_offsets", "light_rotation"]
+
+#: R2 sequence constants: 1/g and 1/g², g the plastic number (g³ = g + 1).
+_PLASTIC = 1.32471795724474602596
+R2_ALPHA = (1.0 / _PLASTIC, 1.0 / (_PLASTIC * _PLASTIC))
+
+
+# ------------------------------------------------------------------------------------------
+#  Pixel samples and primary rays
+# ------------------------------------------------------------------------------------------
+
+def _check_spp(owner: str, spp) -> int:
+    if isinstance(spp, bool) or not isinstance(spp, int) or spp < 1:
+        raise ValueError(f"{owner}: spp must be an integer >= 1, got {spp!r}")
+    return spp
+
+
+def _check_seed(owner: str, seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 31:
+        raise ValueError(f"{owner}: seed must be an integer in [0, 2**31), got {seed!r}")
+    return seed
+
+
+def sample_offsets(pixel: mi.UInt32, sample: mi.UInt32, spp: int, seed: int,
+                   jitter: bool = True) -> tuple[mi.Float, mi.Float]:
+    """Sub-pixel offsets in [0, 1)² of sample ``sample`` (< spp) of pixel ``pixel``.
+
+    Stratified: a jittered k×k grid when spp = k², else the R2 sequence with a per-pixel random
+    shift (module docstring). ``seed`` is an opaque kernel input.
+    """
+    seed_x = dr.opaque(mi.UInt32, 2 * seed)
+    seed_y = dr.opaque(mi.UInt32, 2 * seed + 1)
+    root = math.isqrt(spp)
+    if root * root == spp:
+        row = sample // root
+        col = sample - row * root
+        if jitter:
+            lane = pixel * spp + sample
+            u = mi.sample_tea_float32(lane, seed_x)
+            v = mi.sample_tea_float32(lane, seed_y)
+        else:
+            u = v = mi.Float(0.5)
+        return (mi.Float(col) + u) * (1.0 / root), (mi.Float(row) + v) * (1.0 / root)
+    index = mi.Float(sample)
+    if jitter:
+        shift_x = mi.sample_tea_float32(pixel, seed_x)
+        shift_y = mi.sample_tea_float32(pixel, seed_y)
+    else:
+        shift_x = shift_y = mi.Float(0.0)
+    x = 0.5 + index * R2_ALPHA[0] + shift_x
+    y = 0.5 + index * R2_ALPHA[1] + shift_y
+    return x - dr.floor(x), y - dr.floor(y)
+
+
+def primary_rays(camera: Camera, spp: int = 1, seed: int = 0, jitter: bool = True) -> mi.Ray3f:
+    """Camera rays of all ``width · height · spp`` lanes (pixel-major, then sample).
+
+    Exactly the rays of Mitsuba's ``perspective`` sensor (:meth:`Camera.sensor_dict`) for the
+    film positions ``(pixel + offset) / resolution`` (module docstring).
+    """
+    spp = _check_spp("primary_rays()", spp)
+    seed = _check_seed("primary_rays()", seed)
+    width, height = int(camera.width), int(camera.height)
+    lane = dr.arange(mi.UInt32, width * height * spp)
+    pixel = lane // spp
+    sample = lane - pixel * spp
+    row = pixel // width
+    col = pixel - row * width
+    dx, dy = sample_offsets(pixel, sample, spp, seed, jitter)
+    film_x = (mi.Float(col) + dx) * (1.0 / width)
+    film_y = (mi.Float(row) + dy) * (1.0 / height)
+
+    tan_half = math.tan(math.radians(float(camera.fov)) * 0.5)
+    aspect = width / height
+    local = mi.Vector3f((1.0 - 2.0 * film_x) * tan_half,
+                        (1.0 - 2.0 * film_y) * (tan_half / aspect), 1.0)
+    inv_norm = dr.rsqrt(dr.squared_norm(local))
+    to_world = mi.Transform4f(camera.to_world())
+    direction = to_world @ mi.Vector3f(local * inv_norm)
+    # sample_ray: the ray starts on the near clip plane (near_t = near_clip / d_local.z) and
+    # ends on the far one.
+    inv_z = dr.rcp(local.z * inv_norm)
+    origin = to_world @ mi.Point3f(0, 0, 0)
+    ray = mi.Ray3f(mi.Point3f(origin + direction * (NEAR_CLIP * inv_z)), direction)
+    ray.maxt = (FAR_CLIP - NEAR_CLIP) * inv_z
+    return ray
+
+
+def light_rotation(angle_deg: float | None):
+    """The world rotation about +y applied to every light by ``render(light_angle=...)``."""
+    if angle_deg is None:
+        return None
+    return mi.ScalarTransform4f().rotate([0, 1, 0], float(angle_deg))
+
+
+# ------------------------------------------------------------------------------------------
+#  Per-lane parameters of the objects
+# ------------------------------------------------------------------------------------------
+
+def _per_lane(values: list, masks: list, kind):
+    """A per-lane value: ``values[i]`` where ``masks[i]``; a literal when all values agree."""
+    if all(v == values[0] for v in values):
+        return kind(values[0])
+    result = kind(values[0])
+    for value, mask in zip(values[1:], masks[1:]):
+        result = dr.select(mask, kind(value), result)
+    return result
+
+
+def _opaque3(kind, values):
+    """A 3-vector kernel *input* (not a literal): new light positions reuse the kernel."""
+    return kind(*[dr.opaque(mi.Float, float(v)) for v in values])
+
+
+def _any(masks: list) -> mi.Bool:
+    result = masks[0]
+    for mask in masks[1:]:
+        result = result | mask
+    return result
+
+
+def _object_masks(scene: Scene, mi_scene: mi.Scene, si: mi.SurfaceInteraction3f,
+                  hit: mi.Bool) -> list:
+    """One lane mask per scene object (the Mitsuba shape index → object index dispatch)."""
+    if len(scene.objects) == 1:
+        return [hit]
+    registry = {shape.id(): dr.reinterpret_array(mi.UInt32, mi.ShapePtr(shape))[0]
+                for shape in mi_scene.shapes()}
+    shape_index = dr.reinterpret_array(mi.UInt32, si.shape)
+    return [hit & (shape_index == registry[f"object_{i}"]) for i in range(len(scene.objects))]
+
+
+# ------------------------------------------------------------------------------------------
+#  Shading
+# ------------------------------------------------------------------------------------------
+
+def _environment(scene: Scene, d: mi.Vector3f, active: mi.Bool) -> mi.Color3f:
+    if scene.environment is None:
+        return mi.Color3f(0.0)
+    radiance = scene.environment.lookup(d, active)
+    if scene.environment_scale != 1.0:
+        radiance = radiance * float(scene.environment_scale)
+    return radiance
+
+
+def _lights_radiance(scene: Scene, si: mi.SurfaceInteraction3f, d: mi.Vector3f,
+                     n: mi.Vector3f, objects: list, masks: list, rotation) -> mi.Color3f:
+    """Lambert + normalised modified Phong under the scene's lights (no shadows)."""
+    facing = dr.select(dr.dot(d, n) < 0, n, -n)      # two-sided: toward the viewer
+    to_eye = -d
+    albedo = _per_lane([tuple(o.material.color) for o in objects], masks, mi.Color3f)
+    phong = [o for o in objects if o.material.kind == "phong"
+             and any(c > 0 for c in o.material.specular)]
+    if phong:
+        specular = _per_lane([tuple(o.material.specular) if o.material.kind == "phong"
+                              else (0.0, 0.0, 0.0) for o in objects], masks, mi.Color3f)
+        exponent = _per_lane([float(o.material.exponent) for o in objects], masks, mi.Float)
+    total = mi.Color3f(0.0)
+    for light in scene.lights:
+        if light.kind == "point":
+            position = mi.ScalarPoint3f(*map(float, light.position))
+            if rotation is not None:
+                position = rotation @ position
+            to_light = _opaque3(mi.Point3f, position) - si.p
+            inv_dist2 = dr.rcp(dr.squared_norm(to_light))
+            l = to_light * dr.sqrt(inv_dist2)
+            irradiance = _opaque3(mi.Color3f, light.intensity) * inv_dist2
+        else:
+            travel = mi.ScalarVector3f(*map(float, light.direction))
+            if rotation is not None:
+                travel = rotation @ travel
+            l = _opaque3(mi.Vector3f, -dr.normalize(travel))
+            irradiance = _opaque3(mi.Color3f, light.irradiance)
+        cos_light = dr.dot(facing, l)
+        lit = cos_light > 0
+        brdf = albedo * dr.inv_pi
+        if phong:
+            reflected = 2.0 * cos_light * facing - l
+            cos_lobe = dr.dot(reflected, to_eye)
+            lobe = dr.select(cos_lobe > 0, dr.power(dr.maximum(cos_lobe, 0), exponent), 0)
+            brdf = brdf + specular * ((exponent + 2.0) * dr.inv_two_pi) * lobe
+        total += dr.select(lit, brdf * irradiance * cos_light, 0.0)
+    return total
+
+
+def _check_scene(scene: Scene) -> None:
+    if not isinstance(scene, Scene):
+        raise TypeError(f"render(): scene must be a diffenv.Scene, got {type(scene).__name__}")
+    for index, obj in enumerate(scene.objects):
+        if obj.material.kind not in MATERIALS:
+            raise SceneError(f"render(): objects[{index}].material.kind = "
+                             f"{obj.material.kind!r}; allowed: {', '.join(MATERIALS)}")
+        if obj.material.kind == "glass" and not obj.material.ior > 0:
+            raise SceneError(f"render(): objects[{index}].material.ior must be > 0, "
+                             f"got {obj.material.ior!r}")
+    for index, light in enumerate(scene.lights):
+        if light.kind not in ("point", "directional"):
+            raise SceneError(f"render(): lights[{index}].kind = {light.kind!r}; allowed: "
+                             f"point, directional")
+        needed = "position" if light.kind == "point" else "direction"
+        if getattr(light, needed) is None:
+            raise SceneError(f"render(): lights[{index}] ({light.kind}) has no {needed}")
+
+
+def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
+           light_angle: float | None = None, jitter: bool = True) -> mi.TensorXf:
+    """Render one camera of a scene: linear radiance, ``mi.TensorXf`` of shape [H, W, 3].
+
+    Args:
+        scene (Scene): what to render; its ``environment`` and objects' ``bump`` are read now.
+        spp (int): samples per pixel (>= 1), stratified, box filter.
+        seed (int): seed of the sample pattern (same seed, same image).
+        camera (int): index into ``scene.cameras``.
+        light_angle (float | None): rotate every light about the world +y axis by this many
+            degrees (right-handed: +x turns toward −z), e.g. to animate ``bump_quad``.
+        jitter (bool): False puts samples at their strata's centres (deterministic rays, for
+            tests); True (default) jitters them.
+
+    Returns:
+        mi.TensorXf: [height, width, 3]. Differentiable with respect to every grad-enabled
+        map tensor (environment texels, height/normal map texels).
+
+    Raises:
+        TypeError, ValueError: bad scene, spp, seed or camera index (the message says which).
+    """
+    _check_scene(scene)
+    spp = _check_spp("render()", spp)
+    seed = _check_seed("render()", seed)
+    view = scene.camera(camera)
+    rotation = light_rotation(light_angle)
+
+    mi_scene = scene.mitsuba_scene()
+    ray = primary_rays(view, spp, seed, jitter)
+    d = ray.d
+
+    # ---- visibility (Mitsuba) and object dispatch -----------------------------------------
+    objects = scene.objects
+    if objects:
+        si = mi_scene.ray_intersect(ray)
+        hit = si.is_valid()
+        masks = _object_masks(scene, mi_scene, si, hit)
+    else:
+        hit = mi.Bool(False)
+        masks = []
+    kinds = {obj.material.kind for obj in objects}
+
+    # ---- shading normal (per-object bump maps) ---------------------------------------------
+    if objects:
+        n = mi.Vector3f(si.sh_frame.n)
+        for obj, mask in zip(objects, masks):
+            if obj.bump is not None:
+                n = dr.select(mask, obj.bump.normal(si), n)
+
+    def kind_mask(*names) -> mi.Bool:
+        chosen = [m for o, m in zip(objects, masks) if o.material.kind in names]
+        return _any(chosen) if chosen else mi.Bool(False)
+
+    # ---- environment in the mirror direction (and for misses) ------------------------------
+    specular_kinds = kinds & {"mirror", "glass"}
+    if specular_kinds:
+        from .shading import optics
+        reflected = optics.reflect(d, n)
+        first_dir = dr.select(hit, reflected, d)
+        first_active = ~hit | kind_mask("mirror", "glass")
+    else:
+        first_dir, first_active = d, ~hit
+    color = _environment(scene, first_dir, first_active)
+
+    # ---- glass: one refracting interface, Fresnel mix ---------------------------------------
+    if "glass" in kinds:
+        glass = kind_mask("glass")
+        # Only glass lanes read ior, so the choice runs over the glass objects alone.
+        glass_pairs = [(o, m) for o, m in zip(objects, masks) if o.material.kind == "glass"]
+        ior = _per_lane([float(o.material.ior) for o, _ in glass_pairs],
+                        [m for _, m in glass_pairs], mi.Float)
+        # optics' convention: n points outside, eta = n_inside / n_outside, either side.
+        transmitted, tir = optics.refract(d, n, ior)
+        fresnel = optics.fresnel_dielectric(-dr.dot(d, n), ior)
+        refracted = _environment(scene, transmitted, glass & ~tir)
+        color = dr.select(glass, fresnel * color + (1.0 - fresnel) * refracted, color)
+
+    # ---- diffuse / phong under the lights --------------------------------------------------
+    local_kinds = kinds & {"diffuse", "phong"}
+    if local_kinds:
+        local = kind_mask("diffuse", "phong")
+        if scene.lights:
+            lit = _lights_radiance(scene, si, d, n, objects, masks, rotation)
+            color = dr.select(local, lit, color)
+        else:
+            color = dr.select(local, 0.0, color)
+
+    # ---- box filter: one reduction over each pixel's spp consecutive lanes -----------------
+    height, width = int(view.height), int(view.width)
+    if spp == 1:
+        return mi.TensorXf(dr.ravel(color), shape=(height, width, 3))
+    # Channel-major flattening (order="F": all red lanes, then green, then blue) is a scatter
+    # inside the shading kernel, so the kernel runs once; each channel's lanes then form
+    # contiguous blocks of spp samples per pixel, and a single block reduction sums all three.
+    planar = dr.ravel(color, order="F")
+    dr.eval(planar)
+    sums = dr.block_reduce(dr.ReduceOp.Add, planar, spp, mode="evaluated") * (1.0 / spp)
+    pixels = dr.unravel(mi.Color3f, sums, order="F")
+    return mi.TensorXf(dr.ravel(pixels), shape=(height, width, 3))

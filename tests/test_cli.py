@@ -1,0 +1,86 @@
+"""The command line: every seed scene renders (small, via --width/--height), PNG and EXR
+outputs read back, bad input exits with status 2 and a one-line message and writes nothing,
+``diffenv demo`` writes images and a timing table, and ``python -m diffenv`` runs."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from diffenv.cli import main
+from diffenv.io import read_image
+
+SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+SEED_SCENES = ("room_cube", "mirror_sphere", "glass_sphere", "bump_quad", "orange", "sphere_map")
+
+
+@pytest.mark.parametrize("name", SEED_SCENES)
+def test01_every_seed_scene_renders(tmp_path, name, capsys):
+    """`diffenv render SCENE -o out.png` succeeds for each seed scene, at 24×16."""
+    out = tmp_path / f"{name}.png"
+    status = main(["render", str(SCENES_DIR / f"{name}.toml"), "-o", str(out), "--spp", "4",
+                   "--width", "24", "--height", "16"])
+    assert status == 0, capsys.readouterr().err
+    image = read_image(out)
+    assert image.shape[:2] == (16, 24), image.shape
+    assert image.max() > 0, f"{name} rendered black"
+
+
+def test02_exr_is_linear_and_light_angle_moves_the_light(tmp_path):
+    """EXR output holds the linear render; --light-angle changes the bump quad's shading."""
+    paths = [tmp_path / "a.exr", tmp_path / "b.exr"]
+    for path, angle in zip(paths, ("0", "120")):
+        assert main(["render", str(SCENES_DIR / "bump_quad.toml"), "-o", str(path),
+                     "--width", "16", "--height", "16", "--light-angle", angle]) == 0
+    a, b = read_image(paths[0]), read_image(paths[1])
+    assert a.dtype == np.float32 and a.shape == (16, 16, 3)
+    # the light moves to the other side: the mean image changes by far more than rounding
+    assert np.abs(a - b).mean() > 1e-2, np.abs(a - b).mean()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["render", "missing.toml", "-o", "{out}"], "not found"),
+    (["render", "{bad_toml}", "-o", "{out}"], "TOML"),
+    (["render", "{unknown_key}", "-o", "{out}"], "materail"),
+    (["render", "{good}", "-o", "{out}", "--spp", "0"], "spp"),
+    (["render", "{good}", "-o", "{out}", "--backend", "metal"], "backend"),
+    (["render", "{good}", "-o", "{out}", "--camera", "3"], "camera"),
+    (["render", "{good}", "-o", "{tif}"], ".tif"),
+])
+def test03_bad_input_exits_2_without_output(tmp_path, capsys, args, message):
+    """Bad input: exit status 2, a message on stderr naming the problem, no traceback, and no
+    output file."""
+    (tmp_path / "bad.toml").write_text("[camera\n", encoding="utf-8")
+    (tmp_path / "unknown.toml").write_text(
+        "[[objects]]\nshape = 'sphere'\nmaterail = 'mirror'\n", encoding="utf-8")
+    fill = {"out": str(tmp_path / "out.png"), "tif": str(tmp_path / "out.tif"),
+            "bad_toml": str(tmp_path / "bad.toml"), "unknown_key": str(tmp_path / "unknown.toml"),
+            "good": str(SCENES_DIR / "room_cube.toml")}
+    status = main([a.format(**fill) for a in args])
+    err = capsys.readouterr().err
+    assert status == 2, err
+    assert message in err and "Traceback" not in err, err
+    assert not any(tmp_path.glob("out.*")), list(tmp_path.iterdir())
+
+
+def test04_demo_writes_images_and_table(tmp_path):
+    """demo(out_dir) renders room_cube and mirror_sphere to PNG and EXR with a time table."""
+    from diffenv.cli import demo
+    rows = demo(tmp_path / "demo", spp=1)
+    assert [r["scene"] for r in rows] == ["room_cube", "mirror_sphere"]
+    table = (tmp_path / "demo" / "demo.md").read_text(encoding="utf-8")
+    assert "| room_cube |" in table and "| mirror_sphere |" in table, table
+    for row in rows:
+        assert (tmp_path / "demo" / row["png"]).is_file()
+        assert read_image(tmp_path / "demo" / row["exr"]).shape == (256, 256, 3)
+
+
+def test05_python_dash_m_diffenv(tmp_path):
+    """`python -m diffenv` runs the same CLI (here: an error exit, the quickest real run)."""
+    result = subprocess.run([sys.executable, "-m", "diffenv", "render", "missing.toml", "-o",
+                             str(tmp_path / "x.png")], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 2, result.stderr
+    assert "not found" in result.stderr and "Traceback" not in result.stderr, result.stderr

@@ -1,0 +1,101 @@
+"""The render kernel contains only what the scene uses (issue 3, "Leave out what a scene does
+not need"), shown with Dr.Jit's kernel history (conventions.md §6.3): the ``operation_count``
+of the shading kernel grows when a bump map, glass or lights are added, and a grad-enabled
+environment adds nothing to the forward kernel while non-optimised tensors are never tracked."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from diffenv.maps import LatLongMap
+from diffenv.render import render
+from diffenv.scene import Camera, Light, Material, Scene, SceneObject
+from diffenv.shading.bump import HeightMap
+
+
+def _env(data=None):
+    if data is None:
+        data = np.random.default_rng(0).random((8, 16, 3)).astype(np.float32)
+    return LatLongMap(data)
+
+
+def _scene(material="mirror", bump=False, lights=0, environment=True):
+    height = HeightMap(np.random.default_rng(1).random((8, 8)).astype(np.float32), 0.01) \
+        if bump else None
+    return Scene([Camera(width=16, height=16)],
+                 [SceneObject("sphere", Material(material), bump=height)],
+                 environment=_env() if environment else None,
+                 lights=[Light("point", position=(1.0, 1.0, 3.0 + i)) for i in range(lights)])
+
+
+def _render_ops(scene, spp=1) -> int:
+    """operation_count of the largest JIT kernel of one render (the shading kernel)."""
+    dr.eval()                      # nothing pending from earlier code may join the kernel
+    dr.kernel_history_clear()
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        image = render(scene, spp=spp)
+        dr.eval(image)
+        history = dr.kernel_history([dr.KernelType.JIT])
+    return max(k["operation_count"] for k in history)
+
+
+def test01_bump_code_only_with_bump():
+    """Adding a bump map to the same mirror sphere adds operations; without it there are none."""
+    plain, bumped = _render_ops(_scene()), _render_ops(_scene(bump=True))
+    assert bumped > plain, f"with bump {bumped} ops, without {plain}"
+
+
+def test02_refraction_code_only_with_glass():
+    """A glass sphere's kernel is larger than the same mirror sphere's (refraction, Fresnel and
+    a second environment lookup are generated only for glass)."""
+    mirror, glass = _render_ops(_scene("mirror")), _render_ops(_scene("glass"))
+    assert glass > mirror, f"glass {glass} ops, mirror {mirror}"
+
+
+def test03_light_loop_only_with_lights():
+    """A diffuse sphere's kernel grows with each light, and is tiny without lights or
+    environment (no light code, no lookup code)."""
+    counts = [_render_ops(_scene("diffuse", lights=n, environment=False)) for n in range(3)]
+    assert counts[0] < counts[1] < counts[2], f"ops for 0, 1, 2 lights: {counts}"
+    # Without lights and environment, a diffuse object is black: the kernel only casts rays.
+    assert counts[0] < counts[1] / 4, f"ops for 0, 1 lights: {counts[:2]}"
+
+
+def test04_no_mitsuba_dispatch_without_second_object():
+    """Object dispatch (shape index comparison) appears only with more than one object."""
+    one = _render_ops(_scene())
+    two = _scene()
+    two.objects.append(SceneObject("sphere", Material("mirror"), translate=(3.0, 0.0, 0.0)))
+    assert _render_ops(two) > one, "two objects should add the dispatch code"
+
+
+def test05_gradient_tracking_only_for_grad_enabled_tensors():
+    """A grad-enabled environment leaves the forward kernel unchanged and makes the image
+    differentiable; with nothing grad-enabled the image carries no AD graph, and the
+    backward pass for the environment alone is smaller than for environment plus heights."""
+    plain = _scene(bump=True)
+    plain_ops = _render_ops(plain)
+    data = mi.TensorXf(np.asarray(plain.environment.data))
+    dr.enable_grad(data)
+    tracked = _scene(bump=True)
+    tracked.environment = LatLongMap(data)
+    assert _render_ops(tracked) == plain_ops, "gradient tracking changed the forward kernel"
+    assert not dr.grad_enabled(render(plain)), "an image without grad-enabled maps is tracked"
+    assert dr.grad_enabled(render(tracked)), "the environment gradient is lost"
+
+    def backward_ops(scene) -> int:
+        image = render(scene)
+        dr.eval()
+        dr.kernel_history_clear()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            dr.backward(dr.sum(image.array))
+            dr.eval()
+            history = dr.kernel_history([dr.KernelType.JIT])
+        return sum(k["operation_count"] for k in history)
+
+    env_only = backward_ops(tracked)
+    heights = mi.TensorXf(np.asarray(tracked.objects[0].bump.data))
+    dr.enable_grad(heights)
+    tracked.objects[0].bump = HeightMap(heights, 0.01)
+    both = backward_ops(tracked)
+    assert env_only < both, f"backward ops: environment only {env_only}, with heights {both}"

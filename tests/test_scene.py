@@ -1,0 +1,132 @@
+"""Scene files: every seed scene loads; unknown keys, wrong types and bad values raise a
+SceneError naming the key, what was received and what is allowed; paths resolve against the
+scene file; the object transform is T · Rz · Ry · Rx · S."""
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from diffenv.errors import SceneError
+from diffenv.scene import Camera, Material, Scene, SceneObject, load_scene, scene_from_dict
+
+SCENES = sorted((Path(__file__).resolve().parent.parent / "scenes").glob("*.toml"))
+SEED_SCENES = {"room_cube", "mirror_sphere", "glass_sphere", "bump_quad", "orange",
+               "sphere_map"}
+
+
+def _write(tmp_path, text: str, name: str = "scene.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test01_every_seed_scene_loads():
+    """All six seed scenes exist and load into cameras, objects and the features they name."""
+    names = {path.stem for path in SCENES}
+    assert SEED_SCENES <= names, f"missing seed scenes: {SEED_SCENES - names}"
+    scenes = {path.stem: load_scene(path) for path in SCENES}
+    assert all(s.cameras and s.objects for s in scenes.values())
+    assert scenes["room_cube"].environment.shape == (6, 1, 1, 3)
+    assert scenes["bump_quad"].objects[0].bump is not None and scenes["bump_quad"].lights
+    assert scenes["orange"].objects[0].bump is not None
+    assert scenes["glass_sphere"].objects[0].material.kind == "glass"
+    assert type(scenes["sphere_map"].environment).__name__ == "SphereMap"
+    assert scenes["mirror_sphere"].source.startswith("description")
+
+
+@pytest.mark.parametrize("text, key, allowed", [
+    ("[[objects]]\nshape = 'sphere'\nmaterail = 'mirror'\n", "materail", "material"),
+    ("[camera]\nfovv = 30\n", "fovv", "fov"),
+    ("[enviroment]\ntype = 'cube'\n", "enviroment", "environment"),
+    ("[[lights]]\ntype = 'point'\nposition = [0, 0, 1]\npower = 3\n", "power", "intensity"),
+])
+def test02_unknown_key_names_key_and_allowed(tmp_path, text, key, allowed):
+    """A misspelt key is an error that names the key and lists the allowed keys."""
+    with pytest.raises(SceneError, match=key) as info:
+        load_scene(_write(tmp_path, text))
+    assert allowed in str(info.value) and "scene.toml" in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize("text, key, received", [
+    ("[camera]\nfov = 'wide'\n", "camera.fov", "'wide'"),
+    ("[camera]\nwidth = 0\n", "camera.width", "0"),
+    ("[camera]\norigin = [0, 1]\n", "camera.origin", "[0, 1]"),
+    ("[[objects]]\nshape = 'teapot'\nmaterial = 'mirror'\n", "objects[0].shape", "'teapot'"),
+    ("[[objects]]\nshape = 'sphere'\nmaterial = 'gold'\n", "objects[0].material", "'gold'"),
+    ("[[objects]]\nshape = 'sphere'\nmaterial = 'mirror'\nior = 1.5\n", "objects[0].ior",
+     "mirror"),
+    ("[[objects]]\nshape = 'sphere'\nmaterial = 'glass'\nior = -1\n", "objects[0].ior", "-1"),
+    ("[environment]\ntype = 'cube'\ncolors = [[1, 0, 0]]\n", "environment.colors", "[[1, 0, 0]]"),
+    ("[environment]\ntype = 'octahedron'\npattern = 'sky'\n", "environment.type",
+     "'octahedron'"),
+])
+def test03_wrong_type_or_value_names_key_and_received(tmp_path, text, key, received):
+    """Wrong types and values name the key path, the received value and the allowed ones."""
+    with pytest.raises(SceneError) as info:
+        load_scene(_write(tmp_path, text))
+    message = str(info.value)
+    assert key in message and received in message, message
+
+
+def test04_malformed_toml_and_missing_file(tmp_path):
+    """Malformed TOML is a SceneError naming the file; a missing file is FileNotFoundError."""
+    with pytest.raises(SceneError, match="not a valid TOML"):
+        load_scene(_write(tmp_path, "[camera\nfov = 3\n"))
+    with pytest.raises(FileNotFoundError, match="nope.toml"):
+        load_scene(tmp_path / "nope.toml")
+
+
+def test05_paths_resolve_against_the_scene_file(tmp_path, monkeypatch):
+    """A mesh file named relative to the scene loads from any working directory; a missing
+    one is an error naming the key and the path looked for."""
+    folder = tmp_path / "models"
+    folder.mkdir()
+    (folder / "tri.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", encoding="utf-8")
+    text = "[[objects]]\nshape = 'mesh'\nfile = 'models/tri.obj'\nmaterial = 'mirror'\n"
+    path = _write(tmp_path, text)
+    monkeypatch.chdir(folder)          # anywhere but the scene's folder
+    scene = load_scene(path)
+    assert scene.objects[0].file == str(folder / "tri.obj")
+    assert scene.mitsuba_scene().shapes()[0].id() == "object_0"
+    with pytest.raises(SceneError, match=r"objects\[0\]\.file.*missing\.obj"):
+        load_scene(_write(tmp_path, text.replace("tri.obj", "missing.obj"), "bad.toml"))
+
+
+def test06_object_transform_order():
+    """to_world = T · Rz · Ry · Rx · S (rotate in degrees about x, then y, then z)."""
+    obj = SceneObject("cube", Material("mirror"), translate=(1.0, -2.0, 3.0),
+                      rotate=(30.0, 45.0, 60.0), scale=(2.0, 1.0, 0.5))
+    a, b, c = np.radians([30.0, 45.0, 60.0])
+    rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
+    rz = np.array([[np.cos(c), -np.sin(c), 0], [np.sin(c), np.cos(c), 0], [0, 0, 1]])
+    expected = np.eye(4)
+    expected[:3, :3] = rz @ ry @ rx @ np.diag([2.0, 1.0, 0.5])
+    expected[:3, 3] = [1.0, -2.0, 3.0]
+    # float32 matrix entries
+    np.testing.assert_allclose(np.array(obj.to_world().matrix), expected, atol=1e-6)
+
+
+def test07_camera_index_and_cameras_array():
+    """[[cameras]] gives several views; Scene.camera() names the valid range when out of it."""
+    scene = scene_from_dict({"cameras": [{"fov": 30}, {"origin": [4, 0, 0]}],
+                             "objects": [{"shape": "sphere", "material": "mirror"}]})
+    assert [c.fov for c in scene.cameras] == [30.0, 40.0]
+    with pytest.raises(ValueError, match=r"\[0, 1\].*got 2"):
+        scene.camera(2)
+    with pytest.raises(SceneError, match="either"):
+        scene_from_dict({"camera": {}, "cameras": [{}]})
+
+
+def test08_mitsuba_scene_is_cached_and_rebuilt_on_change():
+    """mitsuba_scene() is reused while the geometry is unchanged and rebuilt when it changes."""
+    scene = Scene([Camera()], [SceneObject("sphere", Material("mirror"))])
+    first = scene.mitsuba_scene()
+    assert scene.mitsuba_scene() is first, "unchanged geometry must reuse the Mitsuba scene"
+    scene.objects[0].translate = (0.5, 0.0, 0.0)
+    second = scene.mitsuba_scene()
+    assert second is not first
+    assert np.allclose(np.array(second.bbox().center()), [0.5, 0.0, 0.0], atol=1e-5)
+    assert os.path.basename(__file__) == "test_scene.py"
