@@ -353,11 +353,12 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
     height, width = int(view.height), int(view.width)
     if spp == 1:
         return mi.TensorXf(dr.ravel(color), shape=(height, width, 3))
-    # Channel-major flattening (order="F": all red lanes, then green, then blue) is a scatter
-    # inside the shading kernel, so the kernel runs once; each channel's lanes then form
-    # contiguous blocks of spp samples per pixel, and a single block reduction sums all three.
-    planar = dr.ravel(color, order="F")
+    # Channel-major flattening (order="C" for a (3, N) array: all red lanes, then green, then
+    # blue; "F" would interleave r, g, b) is a scatter inside the shading kernel, so the kernel
+    # runs once; each channel's lanes then form contiguous blocks of spp samples per pixel, and
+    # a single block reduction sums all three.
+    planar = dr.ravel(color, order="C")
     dr.eval(planar)
     sums = dr.block_reduce(dr.ReduceOp.Add, planar, spp, mode="evaluated") * (1.0 / spp)
-    pixels = dr.unravel(mi.Color3f, sums, order="F")
+    pixels = dr.unravel(mi.Color3f, sums, order="C")
     return mi.TensorXf(dr.ravel(pixels), shape=(height, width, 3))

@@ -243,3 +243,17 @@ def test08_objects_dispatch_and_bad_arguments():
         with pytest.raises(ValueError, match=name):
             render(scene, **kwargs)
     assert math.isfinite(float(image.sum()))
+
+
+def test09_box_filter_keeps_channels_apart():
+    """A coloured constant environment renders exactly that colour at every spp: the per-pixel
+    reduction must average each channel's own samples (a planar/interleaved mix-up averages
+    r, g and b together and fails this)."""
+    colour = np.array([0.125, 0.5, 0.875], np.float32)
+    scene = Scene([Camera(width=8, height=6)], [SceneObject("sphere", Material("mirror"))],
+                  environment=LatLongMap(np.broadcast_to(colour, (4, 8, 3)).copy()))
+    for spp in (1, 2, 4, 9):
+        image = np.array(render(scene, spp=spp, seed=1))
+        # dyadic values times 1/spp: exact up to 1 ulp of the mean
+        np.testing.assert_allclose(image, np.broadcast_to(colour, image.shape), rtol=1e-6,
+                                   err_msg=f"spp={spp}")

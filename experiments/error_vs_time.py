@@ -1,0 +1,84 @@
+"""Run ``diffenv compare`` over every seed scene (scenes/*.toml) and write one summary table.
+
+    python -m experiments.error_vs_time [-o DIR] [--size 128] [--mitsuba-budget 256]
+
+Per scene the full outputs of :func:`diffenv.compare.compare` go to ``DIR/<scene>/``; the
+summary (``DIR/summary.md``, ``DIR/summary.csv``) lists, per scene, diffenv's most accurate
+point, Mitsuba's error at its largest spp, and the equal-error speed-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENES = ROOT / "scenes"
+RESULTS = Path(__file__).resolve().parent / "results" / "error_vs_time"
+
+
+def run(out_dir: Path, size: int | None, mitsuba_budget: int, reference_spp: int | None,
+        diffenv_spp, repeats: int, scenes=None, force: bool = False) -> list[dict]:
+    from diffenv.compare import compare
+    from diffenv.io import atomic_write
+    from diffenv.scene import load_scene
+    rows = []
+    paths = sorted(SCENES.glob("*.toml")) if not scenes else [Path(s) for s in scenes]
+    for path in paths:
+        scene = load_scene(path)
+        if size is not None:
+            for cam in scene.cameras:
+                cam.width = cam.height = int(size)
+        result = compare(scene, out_dir / path.stem, diffenv_spp=diffenv_spp,
+                         mitsuba_budget=mitsuba_budget, reference_spp=reference_spp,
+                         repeats=repeats, force=force, progress=True, name=path.stem)
+        best = result.best_speedup()
+        diffenv_best = min((m for m in result.measurements if m.renderer == "diffenv"),
+                           key=lambda m: m.relmse)
+        mitsuba_last = max((m for m in result.measurements if m.renderer == "mitsuba"),
+                           key=lambda m: m.spp)
+        rows.append({"scene": path.stem, "resolution": f"{result.resolution[0]}x{result.resolution[1]}",
+                     "reference_spp": result.reference_spp,
+                     "diffenv_spp": diffenv_best.spp, "diffenv_time_s": diffenv_best.time_s,
+                     "diffenv_relmse": diffenv_best.relmse,
+                     "mitsuba_spp": mitsuba_last.spp, "mitsuba_time_s": mitsuba_last.time_s,
+                     "mitsuba_relmse": mitsuba_last.relmse,
+                     "speedup": best["speedup"], "speedup_kind": best["kind"]})
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_write(out_dir / "summary.csv", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = ["| scene | size | diffenv spp | diffenv time (s) | diffenv relMSE | Mitsuba spp | "
+             "Mitsuba time (s) | Mitsuba relMSE | equal-error speed-up |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['scene']} | {r['resolution']} | {r['diffenv_spp']} | "
+                     f"{r['diffenv_time_s']:.4f} | {r['diffenv_relmse']:.3g} | {r['mitsuba_spp']} | "
+                     f"{r['mitsuba_time_s']:.3f} | {r['mitsuba_relmse']:.3g} | "
+                     f"{r['speedup']:.3g}× ({r['speedup_kind']}) |")
+    with atomic_write(out_dir / "summary.md") as stream:
+        stream.write("\n".join(lines) + "\n")
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("-o", "--out", type=Path, default=RESULTS)
+    parser.add_argument("--size", type=int, default=None, help="camera width = height override")
+    parser.add_argument("--mitsuba-budget", type=int, default=256)
+    parser.add_argument("--reference-spp", type=int, default=None)
+    parser.add_argument("--diffenv-spp", type=int, nargs="+", default=[1, 4, 16])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--scenes", nargs="*", default=None, help="scene files (default: all)")
+    parser.add_argument("--force", action="store_true")
+    args = parser.parse_args(argv)
+    run(args.out, args.size, args.mitsuba_budget, args.reference_spp, args.diffenv_spp,
+        args.repeats, args.scenes, args.force)
+    print((args.out / "summary.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,231 @@
+"""The seed's limitations of environment mapping, each measured against Mitsuba path tracing.
+
+    python -m experiments.limitations [-o DIR] [--size 96] [--spp 256] [--only 1 3]
+
+1. Distant-environment assumption: a mirror sphere in a room (``[reference] environment =
+   "room"``) whose cube map is formed at the sphere's centre (:func:`diffenv.capture_cubemap`,
+   sphere excluded); the room's half-size is swept from 1.5 to 50 sphere radii.
+2. No self-reflection: a concave mirror (the inside of an open cylinder) vs a convex one.
+3. No reflections between objects: two mirror spheres side by side vs one alone.
+4. "Need a new map if the viewer moves": a cube map formed at the origin of a room, the sphere
+   moved away from that point.
+5. Bump vs real displacement: a bump-mapped mirror rectangle (sinusoidal heights), the
+   reference really displacing it (``bump = "displaced"``), amplitude swept, frontal and
+   grazing views; the ``bumpmap`` reference is listed too (it is the same model as diffenv's).
+
+Every error is over the pixels that show the object(s) (a primary-ray mask), relative MSE and
+RMSE against the path-traced reference, diffenv rendered at 16 spp. Each limitation writes
+``DIR/<n>_<name>.csv``, ``.md`` and ``.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results" / "limitations"
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+
+# ------------------------------------------------------------------------------------------
+#  Shared measurement
+# ------------------------------------------------------------------------------------------
+
+def object_mask(scene, camera: int = 0) -> np.ndarray:
+    """(H, W) bool: the pixel centre's primary ray hits an object."""
+    from diffenv.render import primary_rays
+    cam = scene.camera(camera)
+    si = scene.mitsuba_scene().ray_intersect(primary_rays(cam, 1, 0, jitter=False))
+    return np.asarray(si.is_valid()).reshape(int(cam.height), int(cam.width))
+
+
+def measure(scene, spp: int, camera: int = 0, diffenv_scene=None) -> dict:
+    """Errors of diffenv (``diffenv_scene`` or ``scene``) against the reference of ``scene``."""
+    from diffenv.compare import RELMSE_EPSILON
+    from diffenv.reference import reference
+    from diffenv.render import render
+    truth = np.asarray(reference(scene, spp=spp, camera=camera), dtype=np.float64)
+    ours = np.asarray(render(diffenv_scene or scene, spp=16, camera=camera), dtype=np.float64)
+    mask = object_mask(scene, camera)
+    diff2 = ((ours - truth) ** 2)[mask]
+    return {"rmse": float(np.sqrt(diff2.mean())),
+            "relmse": float(np.mean(diff2 / (truth[mask] ** 2 + RELMSE_EPSILON))),
+            "pixels": int(mask.sum())}
+
+
+def sky():
+    from diffenv.scene import load_scene
+    return load_scene(SCENES / "mirror_sphere.toml").environment
+
+
+def write(out_dir: Path, stem: str, rows: list[dict], x: str, title: str, groups: str | None = None,
+          logx: bool = True) -> None:
+    """CSV + markdown table + log-log plot of relMSE against column ``x``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from diffenv.io import atomic_path, atomic_write
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_write(out_dir / f"{stem}.csv", newline="") as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    keys = list(rows[0])
+    lines = [f"**{title}**", "", "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for r in rows:
+        lines.append("| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v)
+                                       for v in r.values()) + " |")
+    with atomic_write(out_dir / f"{stem}.md") as stream:
+        stream.write("\n".join(lines) + "\n")
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    labels = sorted({r[groups] for r in rows}) if groups else [None]
+    for label in labels:
+        sel = [r for r in rows if groups is None or r[groups] == label]
+        ax.plot([r[x] for r in sel], [r["relmse"] for r in sel], "o-", label=label)
+    if logx:
+        ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(x)
+    ax.set_ylabel("relative MSE on the object's pixels")
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    if groups:
+        ax.legend()
+    fig.tight_layout()
+    with atomic_path(out_dir / f"{stem}.png") as temp:
+        fig.savefig(temp, dpi=120, format="png")
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------
+#  The five limitations
+# ------------------------------------------------------------------------------------------
+
+def distant_environment(out_dir: Path, size: int, spp: int) -> list[dict]:
+    from diffenv.capture import capture_cubemap
+    from diffenv.maps import CubeMap
+    from diffenv.scene import Camera, Material, Reference, Scene, SceneObject
+    rng = np.random.default_rng(0)
+    room = CubeMap(rng.random((6, 8, 8, 3)).astype(np.float32) * 0.8 + 0.1, filter="nearest")
+    rows = []
+    for half in (1.5, 2.0, 3.0, 5.0, 10.0, 20.0, 50.0):
+        scene = Scene(cameras=[Camera(origin=(0, 0.3, 1.4), fov=100, width=size, height=size)],
+                      objects=[SceneObject("sphere", Material("mirror"))], environment=room,
+                      reference=Reference(environment="room", room_size=half))
+        formed = capture_cubemap(scene, center=(0, 0, 0), resolution=64, spp=16, exclude=[0],
+                                 filter="nearest")
+        diffenv_scene = Scene(cameras=scene.cameras, objects=scene.objects, environment=formed)
+        rows.append({"room_half_size_over_radius": half, **measure(scene, spp, 0, diffenv_scene)})
+    write(out_dir, "1_distant_environment", rows, "room_half_size_over_radius",
+          "1. distant-environment assumption: error vs room size")
+    return rows
+
+
+def self_reflection(out_dir: Path, size: int, spp: int) -> list[dict]:
+    from diffenv.scene import Camera, Material, Scene, SceneObject
+    env = sky()
+    cam = Camera(origin=(0, 2.2, 3.2), target=(0, 0, 0.5), width=size, height=size)
+    cases = {"convex (sphere)": SceneObject("sphere", Material("mirror")),
+             "concave (inside of an open cylinder)": SceneObject(
+                 "cylinder", Material("mirror"), rotate=(-90, 0, 0), translate=(0, -0.5, 0))}
+    rows = [{"case": name, **measure(Scene(cameras=[cam], objects=[obj], environment=env), spp)}
+            for name, obj in cases.items()]
+    write(out_dir, "2_self_reflection", rows, "case", "2. no self-reflection", logx=False)
+    return rows
+
+
+def interreflection(out_dir: Path, size: int, spp: int) -> list[dict]:
+    from diffenv.scene import Camera, Material, Scene, SceneObject
+    env = sky()
+    cam = Camera(origin=(0, 0.5, 5), width=size, height=size)
+    rows = []
+    for gap in (0.05, 0.25, 0.5, 1.0, 2.0):
+        spheres = [SceneObject("sphere", Material("mirror"), translate=(-1 - gap / 2, 0, 0)),
+                   SceneObject("sphere", Material("mirror"), translate=(1 + gap / 2, 0, 0))]
+        rows.append({"gap": gap, "case": "two spheres",
+                     **measure(Scene(cameras=[cam], objects=spheres, environment=env), spp)})
+    alone = [SceneObject("sphere", Material("mirror"), translate=(-1.5, 0, 0))]
+    rows.append({"gap": float("inf"), "case": "one sphere",
+                 **measure(Scene(cameras=[cam], objects=alone, environment=env), spp)})
+    write(out_dir, "3_interreflection", [r for r in rows if r["case"] == "two spheres"], "gap",
+          "3. no reflections between objects (two mirror spheres)")
+    write(out_dir, "3_interreflection_table", rows, "gap", "3. two spheres vs one")
+    return rows
+
+
+def moving_object(out_dir: Path, size: int, spp: int) -> list[dict]:
+    from diffenv.capture import capture_cubemap
+    from diffenv.maps import CubeMap
+    from diffenv.scene import Camera, Material, Reference, Scene, SceneObject
+    rng = np.random.default_rng(1)
+    room = CubeMap(rng.random((6, 8, 8, 3)).astype(np.float32) * 0.8 + 0.1, filter="nearest")
+    reference = Reference(environment="room", room_size=4.0)
+    cam = Camera(origin=(0, 0.5, 3.5), fov=60, width=size, height=size)
+    base = Scene(cameras=[cam], objects=[SceneObject("sphere", Material("mirror"), scale=0.5)],
+                 environment=room, reference=reference)
+    formed = capture_cubemap(base, center=(0, 0, 0), resolution=64, spp=16, exclude=[0],
+                             filter="nearest")
+    rows = []
+    for offset in (0.0, 0.25, 0.5, 1.0, 1.5, 2.0):
+        obj = SceneObject("sphere", Material("mirror"), scale=0.5, translate=(offset, 0, 0))
+        scene = Scene(cameras=[cam], objects=[obj], environment=room, reference=reference)
+        diffenv_scene = Scene(cameras=[cam], objects=[obj], environment=formed)
+        rows.append({"offset_over_room_half_size": offset / 4.0,
+                     **measure(scene, spp, 0, diffenv_scene)})
+    write(out_dir, "4_moving_object", rows[1:], "offset_over_room_half_size",
+          "4. map formed at the origin, object moved away")
+    write(out_dir, "4_moving_object_table", rows, "offset_over_room_half_size",
+          "4. map formed at the origin (offset 0 included)", logx=False)
+    return rows
+
+
+def bump_vs_displacement(out_dir: Path, size: int, spp: int) -> list[dict]:
+    from diffenv.scene import Camera, Material, Reference, Scene, SceneObject
+    from diffenv.shading.bump import HeightMap
+    env = sky()
+    u, v = np.meshgrid((np.arange(64) + 0.5) / 64, (np.arange(64) + 0.5) / 64)
+    waves = (np.sin(2 * np.pi * 4 * u) * np.sin(2 * np.pi * 4 * v)).astype(np.float32)
+    views = {"frontal": Camera(origin=(0, 0, 3.5), width=size, height=size),
+             "grazing (75°)": Camera(origin=(0, -3.38, 0.906), up=(0, 0, 1), width=size,
+                                     height=size)}
+    rows = []
+    for amplitude in (0.003, 0.01, 0.03, 0.1):
+        for view, cam in views.items():
+            for mode in ("displaced", "bumpmap"):
+                obj = SceneObject("rectangle", Material("mirror"),
+                                  bump=HeightMap(waves, scale=amplitude))
+                scene = Scene(cameras=[cam], objects=[obj], environment=env,
+                              reference=Reference(bump=mode))
+                rows.append({"amplitude": amplitude, "view": view, "reference": mode,
+                             **measure(scene, spp)})
+    write(out_dir, "5_bump_vs_displacement", [r for r in rows if r["reference"] == "displaced"],
+          "amplitude", "5. bump mapping vs real displacement", groups="view")
+    write(out_dir, "5_bump_vs_displacement_table", rows, "amplitude",
+          "5. bump vs displaced and vs Mitsuba bumpmap", groups="view")
+    return rows
+
+
+LIMITATIONS = {1: distant_environment, 2: self_reflection, 3: interreflection,
+               4: moving_object, 5: bump_vs_displacement}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("-o", "--out", type=Path, default=RESULTS)
+    parser.add_argument("--size", type=int, default=96, help="image width = height")
+    parser.add_argument("--spp", type=int, default=256, help="reference spp")
+    parser.add_argument("--only", type=int, nargs="*", default=sorted(LIMITATIONS))
+    args = parser.parse_args(argv)
+    for number in args.only:
+        if number not in LIMITATIONS:
+            parser.error(f"--only: limitation {number} does not exist (1..5)")
+        rows = LIMITATIONS[number](args.out, args.size, args.spp)
+        print(f"limitation {number}: {len(rows)} rows -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,52 @@
+"""Error against run time (diffenv.compare): metrics, the equal-error speed-up, and outputs."""
+
+import math
+
+import numpy as np
+import pytest
+
+from diffenv import compare as cmp
+from diffenv.maps import CubeMap
+from diffenv.scene import Camera, Material, Scene, SceneObject
+
+
+def test01_metrics():
+    """RMSE, relative MSE and PSNR of a known difference."""
+    truth = np.full((2, 2, 3), 0.5)
+    m = cmp.error_metrics(truth + 0.1, truth)
+    # exact arithmetic on 12 equal entries: float64 rounding only
+    assert abs(m["rmse"] - 0.1) < 1e-12, m
+    assert abs(m["relmse"] - 0.01 / (0.25 + cmp.RELMSE_EPSILON)) < 1e-12, m
+    assert abs(m["psnr"] - 20.0) < 1e-9, m
+    with pytest.raises(ValueError, match="differs from the reference"):
+        cmp.error_metrics(truth[:1], truth)
+
+
+def test02_equal_error_speedup():
+    """Log-log interpolation between bracketing points, extrapolation beyond the curve, and an
+    upper bound when Mitsuba's cheapest point already wins."""
+    curve = [(1.0, 1.0), (2.0, 0.5), (4.0, 0.25)]          # error ∝ 1/time
+    s = cmp.equal_error_speedup(math.sqrt(0.5), 0.1, curve)   # halfway in log between 1 and 2 s
+    assert s["kind"] == "interpolated" and abs(s["mitsuba_time"] - math.sqrt(2)) < 1e-12, s
+    assert abs(s["speedup"] - math.sqrt(2) / 0.1) < 1e-9, s
+    s = cmp.equal_error_speedup(0.125, 0.1, curve)            # slope -1 continued: 8 s
+    assert s["kind"] == "extrapolated" and abs(s["mitsuba_time"] - 8.0) < 1e-9, s
+    s = cmp.equal_error_speedup(2.0, 0.1, curve)
+    assert s["kind"] == "at_most" and s["mitsuba_time"] == 1.0, s
+
+
+def test03_compare_writes_outputs(tmp_path, monkeypatch):
+    """compare() on a tiny mirror scene times both renderers and writes CSV, table and plot."""
+    monkeypatch.setenv("DIFFENV_CACHE", str(tmp_path / "cache"))
+    scene = Scene(cameras=[Camera(width=16, height=16)],
+                  objects=[SceneObject("cube", Material("mirror"), rotate=(30, 45, 0), scale=0.7)],
+                  environment=CubeMap.from_colors())
+    result = cmp.compare(scene, tmp_path / "out", diffenv_spp=(1, 4), mitsuba_spp=(1, 2),
+                         reference_spp=16, repeats=3, name="tiny")
+    assert [m.renderer for m in result.measurements] == ["diffenv"] * 2 + ["mitsuba"] * 2
+    assert all(m.time_s > 0 and np.isfinite(m.relmse) for m in result.measurements)
+    assert len(result.speedups) == 2 and all(s["speedup"] > 0 for s in result.speedups)
+    for name in ("measurements.csv", "table.md", "error_vs_time.png", "result.json",
+                 "reference.exr", "error_mitsuba_spp1.exr"):
+        assert (tmp_path / "out" / name).is_file(), f"{name} not written"
+    assert "Equal-error speed-up" in (tmp_path / "out" / "table.md").read_text()
