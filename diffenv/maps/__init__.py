@@ -4,6 +4,7 @@ from .base import EnvironmentMap
 from .cube import CubeMap
 from .cylinder import CylinderMap
 from .latlong import LatLongMap
+from .prefilter import PrefilteredCubeMap
 from .sphere import SphereMap
 
-__all__ = ["EnvironmentMap", "CubeMap", "SphereMap", "LatLongMap", "CylinderMap"]
+__all__ = ["EnvironmentMap", "CubeMap", "SphereMap", "LatLongMap", "CylinderMap", "PrefilteredCubeMap"]

@@ -1,0 +1,271 @@
+"""Image-based lighting of rough conductors and diffuse surfaces: the split-sum approximation.
+
+Conventions and sources
+-----------------------
+**Microfacet model** — the one of Mitsuba's ``roughconductor`` with ``distribution="ggx"``
+(mitsuba3@v3.9.1:include/mitsuba/render/microfacet.h): GGX (Trowbridge–Reitz) D, and Smith's
+**separable** shadowing-masking G = G₁(v, h)·G₁(l, h) (``MicrofacetDistribution::G``), with
+G₁(v, h) = 2/(1 + √(1 + α² tan²θ_v)), 1 at normal incidence, and 0 when v·h and v·n have
+opposite signs. (Not the height-correlated G₂ of Heitz 2014, which UE4/Filament use.)
+f(v, l) = F(v·h)·D(h)·G/(4 (n·v)(n·l)).
+
+**Split sum** (Karis 2013, "Real Shading in Unreal Engine 4", SIGGRAPH course notes):
+
+    ∫ L(l) f(v, l)(n·l) dl  ≈  L_α(r) · ∫ f(v, l)(n·l) dl,      r = 2(n·v)n − v,
+
+where L_α is the GGX-prefiltered environment (:class:`diffenv.maps.prefilter.PrefilteredCubeMap`,
+built under n = v = r), and with Schlick's Fresnel F = F₀ + (1 − F₀)(1 − v·h)⁵ the second
+factor is F₀·A(n·v, α) + B(n·v, α) — the "DFG" or environment-BRDF table:
+
+    A = ∫ (1 − (1 − v·h)⁵) D G (v·h)/(4 (n·v)) … ,  B = ∫ (1 − v·h)⁵ … ,
+
+computed here (:func:`dfg_table`) by deterministic importance sampling on a Hammersley point
+set, like Karis's ``IntegrateBRDF`` but drawing the *visible* normals (Heitz 2018), whose
+estimator weight is G₁(l) (bounded) instead of Karis's G·(v·h)/((n·h)(n·v)) (heavy-tailed at
+grazing n·v: 1.7e-2 error at n·v = 0.05 with 1024 samples, against ~1e-3 here).
+For F₀ = 1, A + B is the directional albedo of the single-scattering GGX model, which Mitsuba's
+``roughconductor`` (``material="none"``, F = 1) also loses energy to (no multiple scattering).
+
+**Bias of the split sum** (what this approximation gets wrong, in decreasing importance):
+(1) the lobe is assumed rotationally symmetric around r with the n = v = r shape — at grazing
+view the true GGX reflection lobe is stretched and shifted off r (off-specular peak), so rough
+surfaces at grazing angles are too sharp / misplaced; (2) the integral of a product is replaced
+by the product of integrals, exact only if L is constant over the lobe; (3) the prefilter weights
+by D·(n·l) rather than by the full D·G·F, so shadowing's angular dependence within the lobe is
+lost; (4) the lookup interpolates between a few prefiltered α. All vanish as α → 0 (a mirror);
+the error grows with α and with the contrast of the environment inside the lobe.
+
+Diffuse: a Lambertian surface of albedo ρ reflects ρ/π · E(n), E from order-2 spherical
+harmonics (Ramamoorthi & Hanrahan 2001, :func:`diffenv.maps.prefilter.irradiance_sh`).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..maps import _sampling
+from ..maps.base import EnvironmentMap
+from ..maps.cube import CubeMap
+from ..maps.prefilter import (DEFAULT_ALPHAS, PrefilteredCubeMap, eval_irradiance,
+                              irradiance_sh)
+
+#: Default DFG table size (n·v and α axes) and number of Hammersley samples per entry.
+DFG_SIZE = 32
+DFG_SAMPLES = 1024
+
+
+# ------------------------------------------------------------------------------------------
+#  Microfacet terms (Mitsuba's GGX, microfacet.h)
+# ------------------------------------------------------------------------------------------
+
+def smith_g1_ggx(v: mi.Vector3f, m: mi.Vector3f, alpha) -> mi.Float:
+    """Mitsuba's ``MicrofacetDistribution::smith_g1`` for isotropic GGX, in the local frame
+    (n = +z): 2/(1 + √(1 + α² tan²θ_v)), 1 at normal incidence, 0 if (v·m)(v·n) ≤ 0."""
+    xy_alpha_2 = dr.square(alpha) * (dr.square(v.x) + dr.square(v.y))
+    tan_theta_alpha_2 = xy_alpha_2 / dr.square(v.z)
+    result = 2 / (1 + dr.sqrt(1 + tan_theta_alpha_2))
+    result = dr.select(xy_alpha_2 == 0, 1, result)
+    return dr.select(dr.dot(v, m) * v.z <= 0, 0, result)
+
+
+def _hammersley(count: int) -> tuple[mi.Float, mi.Float]:
+    """The 2-D Hammersley point set ((i + ½)/count, radical inverse base 2 of i)."""
+    i = np.arange(count, dtype=np.uint64)
+    bits = np.zeros(count, dtype=np.float64)
+    scale, value = 0.5, i.copy()
+    while np.any(value):
+        bits += (value & 1) * scale
+        value >>= 1
+        scale *= 0.5
+    return mi.Float(((i + 0.5) / count).astype(np.float32)), mi.Float(bits.astype(np.float32))
+
+
+def _sample_visible_normal(v: mi.Vector3f, alpha: mi.Float, u1: mi.Float, u2: mi.Float
+                           ) -> mi.Vector3f:
+    """A GGX microfacet normal drawn ∝ G₁(v)(v·h)⁺D(h)/(n·v), the visible normals seen from v.
+
+    Heitz 2018, "Sampling the GGX Distribution of Visible Normals" (JCGT 7(4)), listing 1:
+    stretch v to the α = 1 configuration, sample the projected hemisphere, unstretch.
+    Visible-normal sampling gives the bounded weight G₁(l) ∈ [0, 1], so the table converges
+    even at grazing n·v, where Karis's D(h)(n·h) sampling has a heavy-tailed weight.
+    """
+    stretched = dr.normalize(mi.Vector3f(alpha * v.x, alpha * v.y, v.z))
+    length2 = dr.square(stretched.x) + dr.square(stretched.y)
+    inv_length = dr.rsqrt(dr.select(length2 > 0, length2, 1))
+    t1_axis = dr.select(length2 > 0,
+                        mi.Vector3f(-stretched.y * inv_length, stretched.x * inv_length, 0),
+                        mi.Vector3f(1, 0, 0))
+    t2_axis = dr.cross(stretched, t1_axis)
+    radius, phi = dr.sqrt(u1), (2 * math.pi) * u2
+    t1, t2 = radius * dr.cos(phi), radius * dr.sin(phi)
+    blend = 0.5 * (1 + stretched.z)
+    t2 = (1 - blend) * dr.sqrt(dr.maximum(1 - dr.square(t1), 0)) + blend * t2
+    normal = (t1 * t1_axis + t2 * t2_axis
+              + dr.sqrt(dr.maximum(1 - dr.square(t1) - dr.square(t2), 0)) * stretched)
+    return dr.normalize(mi.Vector3f(alpha * normal.x, alpha * normal.y,
+                                    dr.maximum(normal.z, 0)))
+
+
+def dfg_table(size: int = DFG_SIZE, samples: int = DFG_SAMPLES) -> mi.TensorXf:
+    """The split-sum environment-BRDF table (scale A, bias B of F₀) for Mitsuba's GGX model.
+
+    Args:
+        size (int): entries per axis. Column i ↔ n·v = (i + ½)/size, row j ↔
+            α = (j + ½)/size (texel-centred, so the table is looked up like an image).
+        samples (int): Hammersley samples of h per entry (deterministic; the error of the
+            entries is ≲ 2e-3 at 1024 samples, see tests/test_envlight.py).
+
+    Returns:
+        mi.TensorXf: ``[size, size, 2]``, channel 0 = A (multiplies F₀), channel 1 = B.
+    """
+    owner = "dfg_table()"
+    for name, value, minimum in (("size", size, 2), ("samples", samples, 1)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+            raise ValueError(f"{owner}: {name} must be an integer >= {minimum}, got {value!r}")
+    u1, u2 = _hammersley(samples)
+    lane = dr.arange(mi.UInt32, size * size * samples)
+    entry, sample = lane // samples, lane % samples
+    row, col = entry // size, entry % size
+    cos_v = (mi.Float(col) + 0.5) / size
+    alpha = (mi.Float(row) + 0.5) / size
+    v = mi.Vector3f(dr.sqrt(dr.maximum(1 - dr.square(cos_v), 0)), 0, cos_v)
+
+    h = _sample_visible_normal(v, alpha, dr.gather(mi.Float, u1, sample),
+                               dr.gather(mi.Float, u2, sample))
+    v_dot_h = dr.dot(v, h)
+    l = 2 * v_dot_h * h - v
+    # f·(n·l)/pdf_l with pdf_l = G₁(v) (v·h)⁺ D(h) / (4 (n·v)(v·h)): D, v·h and n·v cancel and
+    # the separable G = G₁(v)G₁(l) leaves G₁(l) (Heitz 2018, §"importance sampling" weight).
+    weight = dr.select((l.z > 0) & (v_dot_h > 0), smith_g1_ggx(l, h, alpha), 0)
+    fresnel = dr.power(1 - dr.clip(v_dot_h, 0, 1), 5)
+    scale = dr.block_sum((1 - fresnel) * weight, samples) / samples
+    bias = dr.block_sum(fresnel * weight, samples) / samples
+    flat = dr.ravel(mi.Vector2f(scale, bias))
+    return mi.TensorXf(flat, shape=(size, size, 2))
+
+
+@lru_cache(maxsize=8)
+def _cached_table(variant: str, size: int, samples: int) -> "DFGTable":
+    return DFGTable(size, samples)
+
+
+class DFGTable:
+    """A :func:`dfg_table` with its bilinear lookup ``(A, B) = table.lookup(n·v, α)``.
+
+    Args:
+        size (int), samples (int): see :func:`dfg_table`.
+
+    Outside the table's texel centres the lookup clamps (n·v < 1/(2·size) uses the first
+    column; α < 1/(2·size) the first row, the near-mirror limit).
+    """
+
+    def __init__(self, size: int = DFG_SIZE, samples: int = DFG_SAMPLES):
+        self.data = dfg_table(size, samples)
+        self.size = int(size)
+        dr.eval(self.data)
+        # Split the channels so each is a 1-channel grid for the shared bilinear sampler.
+        self._scale = mi.TensorXf(self.data[:, :, 0].array, shape=(size, size, 1))
+        self._bias = mi.TensorXf(self.data[:, :, 1].array, shape=(size, size, 1))
+
+    @classmethod
+    def default(cls) -> "DFGTable":
+        """The table of size :data:`DFG_SIZE`, built once per Mitsuba variant."""
+        return _cached_table(mi.variant(), DFG_SIZE, DFG_SAMPLES)
+
+    def lookup(self, cos_v, alpha) -> tuple[mi.Float, mi.Float]:
+        """Bilinear (A, B) at n·v = ``cos_v`` and GGX ``alpha`` (clamped to the table)."""
+        x = mi.Float(cos_v) * self.size - 0.5
+        y = mi.Float(alpha) * self.size - 0.5
+        n = self.size
+        scale = _sampling.sample_2d(self._scale, n, n, 1, x, y, "linear", "clamp", "clamp")
+        bias = _sampling.sample_2d(self._bias, n, n, 1, x, y, "linear", "clamp", "clamp")
+        return scale.x, bias.x
+
+
+# ------------------------------------------------------------------------------------------
+#  Shading
+# ------------------------------------------------------------------------------------------
+
+def specular_split_sum(prefiltered: PrefilteredCubeMap, n: mi.Vector3f, v: mi.Vector3f,
+                       alpha, f0, dfg: DFGTable | None = None) -> mi.Color3f:
+    """Split-sum radiance reflected by a GGX conductor (module docstring; biased, see there).
+
+    Args:
+        prefiltered (PrefilteredCubeMap): the environment, prefiltered.
+        n (mi.Vector3f): unit shading normals (world).
+        v (mi.Vector3f): unit directions from the surface *toward* the viewer (world).
+        alpha (float | mi.Float): GGX α (Mitsuba's ``alpha``).
+        f0 (float | mi.Color3f): reflectance at normal incidence (Schlick's F₀).
+        dfg (DFGTable | None): the environment-BRDF table (default :meth:`DFGTable.default`).
+
+    Returns:
+        mi.Color3f: L_α(r)·(F₀·A + B); black where n·v ≤ 0 (back-facing).
+    """
+    dfg = dfg or DFGTable.default()
+    cos_v = dr.dot(n, v)
+    front = cos_v > 0
+    reflected = 2 * cos_v * n - v
+    scale, bias = dfg.lookup(cos_v, alpha)
+    radiance = prefiltered.lookup(reflected, alpha, front)
+    return dr.select(front, radiance * (mi.Color3f(f0) * scale + bias), 0)
+
+
+def diffuse_irradiance(sh: mi.Color3f, n: mi.Vector3f, albedo) -> mi.Color3f:
+    """Radiance of a Lambertian surface: albedo/π · E(n), E from order-2 SH coefficients.
+
+    Args:
+        sh (mi.Color3f): width 9, from :func:`diffenv.maps.prefilter.irradiance_sh`.
+        n (mi.Vector3f): world normals.
+        albedo (float | mi.Color3f): diffuse reflectance ρ.
+    """
+    return mi.Color3f(albedo) * (1 / math.pi) * eval_irradiance(sh, n)
+
+
+class EnvironmentLight:
+    """Everything a renderer needs to light glossy and diffuse surfaces by one environment.
+
+    .. code-block:: python
+
+        light = EnvironmentLight(env)                 # any EnvironmentMap; rebuild per step
+        rgb = light.specular(n, v, alpha, f0) + light.diffuse(n, albedo)
+
+    Args:
+        env (EnvironmentMap): the environment; a non-cube map is resampled to a cube map of
+            ``cube_resolution`` faces (differentiably) before prefiltering.
+        alphas (sequence of float): prefiltered GGX α (level 0 = the map itself is added).
+        cube_resolution (int | None): face resolution of that resampling (default 64; a
+            CubeMap is used as is).
+        resolutions: per-level face resolutions (see :func:`~diffenv.maps.prefilter.prefilter_ggx`).
+        sh_resolution (int | None): quadrature grid of the SH projection (see
+            :func:`~diffenv.maps.prefilter.irradiance_sh`).
+    """
+
+    def __init__(self, env: EnvironmentMap, alphas=DEFAULT_ALPHAS,
+                 cube_resolution: int | None = None, resolutions=None,
+                 sh_resolution: int | None = None):
+        if not isinstance(env, EnvironmentMap):
+            raise TypeError(f"EnvironmentLight(): env must be an EnvironmentMap, got "
+                            f"{type(env).__name__}")
+        # to_cube resamples in world directions, so the cube's frame is the world frame.
+        cube = env if isinstance(env, CubeMap) else env.to_cube(cube_resolution or 64)
+        self.env = env
+        self.prefiltered = PrefilteredCubeMap(cube, alphas, resolutions)
+        self.sh = irradiance_sh(env, sh_resolution)
+        self.dfg = DFGTable.default()
+
+    def specular(self, n, v, alpha, f0) -> mi.Color3f:
+        """:func:`specular_split_sum` with this light's prefiltered map and DFG table."""
+        return specular_split_sum(self.prefiltered, n, v, alpha, f0, self.dfg)
+
+    def diffuse(self, n, albedo) -> mi.Color3f:
+        """:func:`diffuse_irradiance` with this light's SH coefficients."""
+        return diffuse_irradiance(self.sh, n, albedo)
+
+
+__all__ = ["dfg_table", "DFGTable", "smith_g1_ggx", "specular_split_sum", "diffuse_irradiance",
+           "EnvironmentLight", "DFG_SIZE", "DFG_SAMPLES"]
