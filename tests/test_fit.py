@@ -1,0 +1,262 @@
+"""diffenv.fit: convergence, resume, interruption, argument checks and NaN guards (small, fast)."""
+
+import json
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import diffenv  # noqa: F401  (sets the variant)
+from diffenv.fit import (CHECKPOINT_NAME, GRADIENT_LIMIT, Target, fit, guard_gradient,
+                         texel_coverage)
+from diffenv.maps import CubeMap, LatLongMap
+from diffenv.render import render
+from diffenv.scene import Light, scene_from_dict
+from diffenv.shading.bump import HeightMap
+
+MIRROR = {"camera": {"origin": [0, 0, 4], "fov": 40, "width": 32, "height": 32},
+          "objects": [{"shape": "sphere", "material": "mirror"}],
+          "environment": {"type": "cube", "colors": [[1, 0, 0]] * 6}}
+QUAD = {"camera": {"origin": [0, 0, 3.5], "fov": 40, "width": 24, "height": 24},
+        "objects": [{"shape": "rectangle", "material": "diffuse", "color": [0.7, 0.7, 0.7]}],
+        "lights": [{"type": "point", "position": [1, 1, 1], "intensity": [4, 4, 4]}]}
+#: Four light sets (one point light each) for the bump fit: lights from four quadrants see
+#: slopes along u and along v.
+LIGHT_SETS = [[Light("point", position=(sx, sy, 1.0), intensity=(4, 4, 4))]
+              for sx in (-1, 1) for sy in (-1, 1)]
+
+
+def mirror_scene(truth):
+    scene = scene_from_dict(MIRROR)
+    # Nearest filtering: every seen texel is observed on its own, so the truth is identifiable
+    # (bilinear taps of a 3×3 face seen through a narrow cone leave combinations unobserved).
+    scene.environment = CubeMap(truth, filter="nearest")
+    return scene
+
+
+def cube_truth(np_rng):
+    return (np_rng.random((6, 3, 3, 3)) * 0.9 + 0.1).astype(np.float32)
+
+
+def mirror_target(truth):
+    return np.array(render(mirror_scene(truth), spp=1, jitter=False))
+
+
+def height_truth():
+    y, x = np.mgrid[0:8, 0:8] / 8.0
+    return (0.5 * np.sin(2 * np.pi * x) * np.cos(2 * np.pi * y)).astype(np.float32)
+
+
+def quad_scene(heights):
+    scene = scene_from_dict(QUAD)
+    scene.objects[0].bump = HeightMap(heights, scale=0.1)
+    return scene
+
+
+def quad_targets(heights):
+    scene = quad_scene(heights)
+    targets = []
+    for lights in LIGHT_SETS:
+        scene.lights = lights
+        targets.append(Target(np.array(render(scene, jitter=False)), camera=0, lights=lights))
+    return targets
+
+
+def test01_environment_fit_converges(np_rng):
+    """A 6×3² cube map is recovered from one mirror-sphere view: the loss falls ≥ 100× and the
+    texels the view sees come within 0.05 of the truth."""
+    truth = cube_truth(np_rng)
+    scene = mirror_scene(truth)
+    result = fit(scene, [mirror_target(truth)], iterations=150, lr=0.05, init=0.5, jitter=False,
+                 log_interval=50)
+    # Noise-free (jitter=False) target and renders: the loss can reach ~0; a 100× fall is far
+    # beyond what a stalled or sign-flipped fit gives (it would stay within ~2× of the start).
+    assert result.losses[-1] < result.losses[0] / 100, \
+        f"loss {result.losses[0]} -> {result.losses[-1]}"
+    seen = texel_coverage(scene, spp=1)
+    fitted = np.array(result.params["environment"]).reshape(truth.shape)
+    error = np.abs(fitted - truth)[seen].max()
+    # 0.05 is 5 % of the radiance range (0.1..1); the initial error is up to 0.5.
+    assert seen.sum() >= 40 and error < 0.05, f"seen={seen.sum()}, max error={error}"
+    assert np.array_equal(np.array(scene.environment.data), np.array(result.params["environment"]))
+
+
+def test02_height_fit_converges():
+    """An 8×8 height map is recovered (up to the unobservable constant) from four images of a
+    diffuse quad under four point lights: loss falls ≥ 20×, height error < 0.1 of amplitude 0.5."""
+    truth = height_truth()
+    scene = quad_scene(np.zeros_like(truth))
+    result = fit(scene, quad_targets(truth), params=["objects.0.bump"], iterations=120, lr=0.03,
+                 jitter=False, log_interval=60)
+    assert result.losses[-1] < result.losses[0] / 20, \
+        f"loss {result.losses[0]} -> {result.losses[-1]}"
+    fitted = np.array(result.params["objects.0.bump"]).reshape(truth.shape)
+    error = np.abs((fitted - fitted.mean()) - (truth - truth.mean())).max()
+    # 0.1 = 20 % of the amplitude, at the worst texel; the flat start is off by 0.5.
+    assert error < 0.1, f"max height error {error} (amplitude 0.5)"
+
+
+def test03_resume_matches_uninterrupted(np_rng, tmp_path):
+    """Interrupting (KeyboardInterrupt from the callback) after 7 of 12 iterations saves a
+    checkpoint; resuming from it reproduces the uninterrupted run (same kernels, same seeds,
+    Adam moments and step count restored) to float rounding."""
+    truth = cube_truth(np_rng)
+    image = mirror_target(truth)
+    # Two targets for one camera (views_per_iteration=1 draws one per iteration at random).
+    target = [Target(image, camera=0), Target(image, camera=0, weight=2.0)]
+    settings = dict(iterations=12, lr=0.05, init=0.5, log_interval=4, spp=2,
+                    views_per_iteration=1)
+    straight = fit(mirror_scene(truth), target, **settings)
+
+    def stop_at_seven(progress):
+        if progress.iteration == 7:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        fit(mirror_scene(truth), target, output_dir=tmp_path, callback=stop_at_seven,
+            **settings)
+    meta = json.loads((tmp_path / "metadata.json").read_text())
+    assert meta["interrupted"] and meta["iterations_completed"] == 7, meta
+    assert (tmp_path / CHECKPOINT_NAME).is_file() and (tmp_path / "environment.exr").is_file()
+    resumed = fit(mirror_scene(truth), target, output_dir=tmp_path, resume=True,
+                  **settings)
+    assert resumed.resumed_from == 7 and resumed.iterations == 12
+    a, b = np.array(straight.params["environment"]), np.array(resumed.params["environment"])
+    # Usually bitwise equal; but the texel gradients are scatter-adds whose atomic order across
+    # CPU threads can vary between runs (float addition is not associative), which changes the
+    # last bits. 1e-5 relative is ~100 float32 ulps, far below one Adam step (lr = 0.05 in log).
+    assert np.allclose(a, b, rtol=1e-5, atol=0), f"max difference {np.abs(a - b).max()}"
+    assert np.allclose(straight.losses, resumed.losses, rtol=1e-5, atol=0), \
+        (straight.losses, resumed.losses)
+    rows = (tmp_path / "loss.csv").read_text().strip().splitlines()
+    assert len(rows) == 13, f"loss.csv has {len(rows)} lines, expected header + 12"
+    assert json.loads((tmp_path / "metadata.json").read_text())["interrupted"] is False
+
+
+def test04_resume_refuses_changed_settings(np_rng, tmp_path):
+    """Resuming with a different learning rate is refused, naming the setting."""
+    truth = cube_truth(np_rng)
+    target = mirror_target(truth)
+    fit(mirror_scene(truth), [target], iterations=2, lr=0.05, output_dir=tmp_path,
+        comparison=False)
+    with pytest.raises(ValueError, match="lr: checkpoint"):
+        fit(mirror_scene(truth), [target], iterations=4, lr=0.01, output_dir=tmp_path,
+            resume=True)
+
+
+@pytest.mark.parametrize("kwargs, error, match", [
+    (dict(params=["objects.0.bumpy"]), ValueError, "unknown parameter name 'objects.0.bumpy'"),
+    (dict(params=["objects.0.bump"]), ValueError, "object 0 has no bump map"),
+    (dict(lr=-0.1), ValueError, "lr for 'environment' must be a finite number > 0, got -0.1"),
+    (dict(lr={"sky": 0.1}), ValueError, "lr names unknown parameter"),
+    (dict(iterations=0), ValueError, "iterations must be an integer >= 1, got 0"),
+    (dict(loss="l3"), ValueError, "loss must be one of"),
+    (dict(smoothness=("tvv", 1.0)), ValueError, "smoothness for 'environment'"),
+    (dict(parameterization={"environment": "sqrt"}), ValueError, "parameterization for"),
+    (dict(resume=True), ValueError, "resume=True needs output_dir"),
+])
+def test05_bad_arguments(np_rng, kwargs, error, match):
+    """Bad parameter names, learning rates, iteration counts and options raise clear errors."""
+    truth = cube_truth(np_rng)
+    with pytest.raises(error, match=match):
+        fit(mirror_scene(truth), [np.zeros((32, 32, 3), np.float32)], **kwargs)
+
+
+def test06_bad_targets(np_rng, tmp_path):
+    """Targets of the wrong size, for a missing camera, non-finite or missing are refused."""
+    scene = mirror_scene(cube_truth(np_rng))
+    with pytest.raises(ValueError, match=r"has shape \[16, 32, 3\], but camera 0 renders"):
+        fit(scene, [np.zeros((16, 32, 3), np.float32)])
+    with pytest.raises(ValueError, match="targets\\[1\\] is for camera 1, but the scene has 1"):
+        fit(scene, [np.zeros((32, 32, 3), np.float32)] * 2)
+    bad = np.zeros((32, 32, 3), np.float32)
+    bad[3, 4, 1] = np.nan
+    with pytest.raises(ValueError, match="1 NaN/Inf values"):
+        fit(scene, [bad])
+    with pytest.raises(FileNotFoundError, match="missing.exr"):
+        fit(scene, [tmp_path / "missing.exr"])
+    with pytest.raises(ValueError, match="mask excludes every pixel"):
+        fit(scene, [Target(np.zeros((32, 32, 3), np.float32), mask=np.zeros((32, 32)))])
+
+
+def test07_stiff_case_stays_finite(tmp_path):
+    """A sun 1e6 times brighter than the sky, L2 loss, lr = 5 (absurdly high) and a linear and
+    a log parameterisation: every parameter stays finite and inside its bounds."""
+    height = 8
+    sky = np.full((height, 2 * height, 3), 0.2, np.float32)
+    sky[2, 5] = 2e5            # one sun texel, 1e6 × the sky
+    scene = scene_from_dict(MIRROR)
+    scene.environment = LatLongMap(sky)
+    target = np.array(render(scene, spp=2))
+    for parameterization in ("log", "linear"):
+        scene.environment = LatLongMap(np.full_like(sky, 0.5))
+        result = fit(scene, [target], iterations=15, lr=5.0, spp=2, log_interval=5,
+                     parameterization=parameterization, smoothness=("tv", 1e3))
+        value = np.array(result.params["environment"])
+        assert np.all(np.isfinite(value)), f"{parameterization}: non-finite texels"
+        # Bounds of the default radiance_range = (1e-6, 1e12), with float32 rounding of exp().
+        assert value.min() >= 0 and value.max() <= 1.0001e12, (value.min(), value.max())
+        assert np.all(np.isfinite(result.losses)), result.losses
+
+
+def test08_nan_gradient_is_guarded(np_rng):
+    """The gradient guard turns NaN/Inf gradient entries into 0 and clamps huge ones (so Adam's
+    squared gradient stays finite); a fit whose loss overflows to Inf keeps finite parameters."""
+    theta = mi.TensorXf(np.zeros(5, np.float32))
+    dr.enable_grad(theta)
+    dr.set_grad(theta, mi.TensorXf(np.array([np.nan, np.inf, -np.inf, 1e30, 0.5], np.float32)))
+    replaced = guard_gradient(theta)
+    grad = np.array(dr.grad(theta))
+    assert int(replaced[0]) == 3, f"replaced {replaced}, expected 3"
+    assert np.array_equal(grad, np.array([0, 0, 0, GRADIENT_LIMIT, 0.5], np.float32)), grad
+    assert np.isfinite(np.float32(GRADIENT_LIMIT) ** 2), "the clamp must keep g² finite"
+
+    truth = cube_truth(np_rng) * 3e19        # Σ of squared residuals overflows float32
+    target = mirror_target(truth)
+    result = fit(mirror_scene(truth), [target], iterations=3, lr=0.1, init=1.0, jitter=False,
+                 parameterization="linear", radiance_range=(1e-6, 1e30))
+    assert np.isinf(result.losses[0]), f"the loss should overflow, got {result.losses[0]}"
+    assert np.all(np.isfinite(np.array(result.params["environment"]))), "non-finite parameters"
+
+
+def test09_kernels_reused_across_iterations(np_rng):
+    """From iteration 4 on, every kernel an iteration launches is a cache hit although the lr
+    (cosine schedule), the seeds and Adam's step count change every iteration: they are opaque
+    inputs, not literals baked into the code (a baked value would compile a new kernel)."""
+    truth = cube_truth(np_rng)
+    compiled = {}
+
+    def watch(progress):
+        kernels = dr.kernel_history([dr.KernelType.JIT])     # reading clears the history
+        compiled[progress.iteration] = (len(kernels),
+                                        sum(1 for k in kernels if not k["cache_hit"]))
+
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.kernel_history_clear()
+        fit(mirror_scene(truth), [mirror_target(truth)], iterations=8, lr=0.05,
+            schedule="cosine", log_interval=3, callback=watch)
+    late = {k: v for k, v in compiled.items() if k >= 4}
+    assert all(launched > 0 and misses == 0 for launched, misses in late.values()), compiled
+
+
+def test10_outputs_written(np_rng, tmp_path):
+    """A fit with an output folder writes the map (EXR + npy), loss CSV and plot, the
+    comparison image and metadata; the EXR cross holds the fitted faces."""
+    from diffenv.io import read_image
+    truth = cube_truth(np_rng)
+    result = fit(mirror_scene(truth), [mirror_target(truth)], iterations=3, lr=0.05,
+                 output_dir=tmp_path, smoothness=("laplacian", 0.1), schedule="exponential")
+    names = {p.name for p in tmp_path.iterdir()}
+    expected = {"environment.exr", "environment.npy", "loss.csv", "loss.png", "comparison.png",
+                "metadata.json", CHECKPOINT_NAME}
+    assert expected <= names, names
+    cross = read_image(tmp_path / "environment.exr")
+    fitted = np.array(result.params["environment"]).reshape(truth.shape)
+    np.testing.assert_array_equal(CubeMap.from_cross(cross).faces(), fitted)
+    assert np.all(result.smoothness_losses > 0) and result.learning_rates[-1] < 0.05
+    # Init from the written file reproduces the fitted map exactly (round trip of .npy).
+    again = fit(mirror_scene(truth), [mirror_target(truth)], iterations=1, lr=1e-30,
+                init=str(tmp_path / "environment.npy"), parameterization="linear")
+    assert np.allclose(np.array(again.params["environment"]).reshape(truth.shape), fitted,
+                       rtol=0, atol=1e-6), "init from .npy did not restore the map"
