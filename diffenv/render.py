@@ -1,8 +1,10 @@
 """The differentiable forward model: ``render(scene) -> mi.TensorXf[H, W, 3]`` (linear radiance).
 
-One wavefront of ``width · height · spp`` lanes: primary rays from the camera, Mitsuba's
-``ray_intersect`` for visibility (so every Mitsuba shape and its ``to_world`` work), diffenv's
-shading, then one block reduction over each pixel's ``spp`` consecutive lanes (a box filter).
+One wavefront of ``width · height · spp`` lanes: primary rays from the camera, visibility,
+diffenv's shading, then one block reduction over each pixel's ``spp`` consecutive lanes (a box
+filter). Visibility is closed form for analytic shapes (spheres with a similarity transform,
+rectangles with a positive-determinant transform) and Mitsuba's ``ray_intersect`` otherwise
+(meshes, cubes, disks, cylinders, or ``intersector="mitsuba"``); see "Intersection" below.
 
 Conventions
 -----------
@@ -38,6 +40,27 @@ Conventions
 * Misses see the environment in the ray direction. Every environment lookup is multiplied by
   ``scene.environment_scale``; ``scene.environment = None`` is black.
 
+Intersection
+------------
+``intersector="auto"`` (default) intersects in closed form when *every* object is analytic and
+falls back to Mitsuba's ``ray_intersect`` otherwise; ``"mitsuba"`` always uses Mitsuba. The
+closed forms reproduce the surface interaction Mitsuba 3.9 computes for the same shape
+(tests/test_render.py compares the two paths image by image):
+
+* sphere (mitsuba3@v3.9.1:src/shapes/sphere.cpp, ``ray_intersect_preliminary_impl`` and the
+  differentiable branch of ``compute_surface_interaction``): centre c = to_world·0, radius
+  r = |to_world·x̂|; the quadratic is solved from the foot of the perpendicular from c onto
+  the ray (Mitsuba's robustness trick), p = o + t·d, n = normalize(p − c), local = to_object·p,
+  uv = (φ/2π, θ/π), dp_du = to_world·(−y, x, 0)·2π, dp_dv = to_world·(z cos φ, z sin φ, −r_d)·π
+  with (1, 0, 0) where r_d = 0 (the poles).
+* rectangle (a two-triangle mesh in Mitsuba 3.9, vertices (±1, ±1, 0), uv = ((x+1)/2, (y+1)/2),
+  vertex normals +z): the ray is moved to object space and meets z = 0; n = normalize(to_world⁻ᵀ ẑ),
+  dp_du = to_world·(2, 0, 0), dp_dv = to_world·(0, 2, 0) (render/mesh.cpp's formula, exact
+  for this parametrisation).
+
+Neither builds a Mitsuba scene, so a scene of analytic shapes never pays for one (nor for
+Embree's BVH or the ray-tracing call inside the kernel).
+
 Leave out what a scene does not need
 ------------------------------------
 Shading code is generated from the scene's contents with plain Python conditions on the scene
@@ -55,10 +78,18 @@ import math
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from .scene import FAR_CLIP, MATERIALS, NEAR_CLIP, Camera, Scene, SceneError
 
-__all__ = ["render", "primary_rays", "sample_offsets", "light_rotation"]
+__all__ = ["render", "primary_rays", "sample_offsets", "light_rotation", "analytic_shape",
+           "INTERSECTORS"]
+
+#: Values of ``render(intersector=...)``.
+INTERSECTORS = ("auto", "mitsuba", "analytic")
+#: Relative tolerance on a sphere transform's column norms and orthogonality: beyond it the
+#: transform is not a similarity and the sphere goes through Mitsuba (which assumes one).
+_SIMILARITY_RTOL = 1e-6
 
 #: R2 sequence constants: 1/g and 1/g², g the plastic number (g³ = g + 1).
 _PLASTIC = 1.32471795724474602596
@@ -191,6 +222,139 @@ def _object_masks(scene: Scene, mi_scene: mi.Scene, si: mi.SurfaceInteraction3f,
 
 
 # ------------------------------------------------------------------------------------------
+#  Closed-form intersection of analytic shapes (module docstring, "Intersection")
+# ------------------------------------------------------------------------------------------
+
+def _affine(obj) -> tuple[np.ndarray, np.ndarray]:
+    """(3×3 linear part, translation) of an object's to_world, float64."""
+    matrix = np.array(obj.to_world().matrix, dtype=np.float64)
+    return matrix[:3, :3], matrix[:3, 3]
+
+
+def analytic_shape(obj) -> bool:
+    """Whether ``render`` can intersect this object in closed form (see the module docstring)."""
+    if obj.shape not in ("sphere", "rectangle"):
+        return False
+    linear, _ = _affine(obj)
+    if obj.shape == "rectangle":
+        return bool(np.linalg.det(linear) > 0)
+    gram = linear.T @ linear
+    scale2 = gram[0, 0]
+    return bool(scale2 > 0 and np.allclose(gram, scale2 * np.eye(3), rtol=0,
+                                           atol=_SIMILARITY_RTOL * scale2))
+
+
+def _apply(matrix: np.ndarray, v) -> mi.Vector3f:
+    """``matrix @ v`` with the matrix baked in as literals (it is fixed per scene object)."""
+    m = matrix.astype(np.float32)
+    return mi.Vector3f(*[float(m[i, 0]) * v.x + float(m[i, 1]) * v.y + float(m[i, 2]) * v.z
+                         for i in range(3)])
+
+
+def _vector(values) -> mi.Vector3f:
+    return mi.Vector3f(*[float(v) for v in np.asarray(values, dtype=np.float32)])
+
+
+class _Hit:
+    """The surface fields shading reads, for one object's closed-form intersection."""
+
+    def __init__(self, t, p, n, uv, dp_du, dp_dv):
+        self.t, self.p, self.n, self.uv, self.dp_du, self.dp_dv = t, p, n, uv, dp_du, dp_dv
+
+
+def _intersect_sphere(obj, ray: mi.Ray3f) -> _Hit:
+    linear, translation = _affine(obj)
+    center = _vector(translation)
+    radius = float(np.linalg.norm(linear[:, 0]))
+    d = ray.d
+    # Mitsuba's robust form: restart the ray at the foot of the perpendicular from the centre.
+    to_center = ray.o - center
+    plane_t = dr.dot(-to_center, d) / dr.norm(d)
+    origin = (ray.o + d * plane_t) - center
+    found, near_t, far_t = mi.math.solve_quadratic(dr.squared_norm(d), 2.0 * dr.dot(origin, d),
+                                                   dr.squared_norm(origin) - radius * radius)
+    near_t, far_t = near_t + plane_t, far_t + plane_t
+    outside = ~((near_t <= ray.maxt) & (far_t >= 0))     # NaN-aware, as Mitsuba
+    contains = (near_t < 0) & (far_t > ray.maxt)
+    hit = found & ~outside & ~contains
+    t = dr.select(hit, dr.select(near_t < 0, far_t, near_t), dr.inf)
+
+    p = ray.o + d * t
+    n = dr.normalize(p - center)
+    local = _apply(np.linalg.inv(linear), p - center)
+    theta = dr.safe_acos(local.z)
+    phi = dr.atan2(local.y, local.x)
+    phi = dr.select(phi < 0, phi + dr.two_pi, phi)
+    uv = mi.Point2f(phi * dr.inv_two_pi, theta * dr.inv_pi)
+    dp_du = _apply(linear * (2 * math.pi), mi.Vector3f(-local.y, local.x, 0))
+    rd = dr.sqrt(dr.square(local.x) + dr.square(local.y))
+    inv_rd = dr.rcp(rd)
+    polar = mi.Vector3f(local.z * (local.x * inv_rd), local.z * (local.y * inv_rd), -rd)
+    polar = dr.select(rd == 0, mi.Vector3f(1, 0, 0), polar)
+    dp_dv = _apply(linear * math.pi, polar)
+    return _Hit(t, mi.Point3f(p), n, uv, dp_du, dp_dv)
+
+
+def _intersect_rectangle(obj, ray: mi.Ray3f) -> _Hit:
+    linear, translation = _affine(obj)
+    inverse = np.linalg.inv(linear)
+    o_local = _apply(inverse, ray.o - _vector(translation))
+    d_local = _apply(inverse, ray.d)
+    t = -o_local.z / d_local.z            # ±inf or NaN parallel to the plane: no hit below
+    x, y = o_local.x + t * d_local.x, o_local.y + t * d_local.y
+    hit = (t > 0) & (t <= ray.maxt) & (dr.abs(x) <= 1) & (dr.abs(y) <= 1)
+    t = dr.select(hit, t, dr.inf)
+    p = ray.o + ray.d * t
+    normal = inverse.T @ np.array([0.0, 0.0, 1.0])
+    n = _vector(normal / np.linalg.norm(normal))
+    uv = mi.Point2f((x + 1) * 0.5, (y + 1) * 0.5)
+    return _Hit(t, mi.Point3f(p), n, uv, _vector(2 * linear[:, 0]), _vector(2 * linear[:, 1]))
+
+
+_ANALYTIC = {"sphere": _intersect_sphere, "rectangle": _intersect_rectangle}
+
+
+def _analytic_intersection(objects: list, ray: mi.Ray3f):
+    """(si, hit, masks) of the nearest closed-form hit over all objects (one kernel)."""
+    hits = [_ANALYTIC[obj.shape](obj, ray) for obj in objects]
+    best, masks = hits[0].t, [dr.isfinite(hits[0].t)]
+    for hit in hits[1:]:
+        closer = hit.t < best           # a tie keeps the earlier object, as a first-hit scan
+        best = dr.select(closer, hit.t, best)
+        masks = [mask & ~closer for mask in masks] + [closer]
+
+    def pick(name, kind):
+        value = kind(getattr(hits[0], name))
+        for hit, mask in zip(hits[1:], masks[1:]):
+            value = dr.select(mask, getattr(hit, name), value)
+        return value
+
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.t = best
+    si.p = pick("p", mi.Point3f)
+    si.n = pick("n", mi.Vector3f)
+    si.sh_frame.n = si.n
+    si.uv = pick("uv", mi.Point2f)
+    si.dp_du = pick("dp_du", mi.Vector3f)
+    si.dp_dv = pick("dp_dv", mi.Vector3f)
+    hit = dr.isfinite(best)
+    return si, hit, masks
+
+
+def _check_intersector(intersector, objects) -> bool:
+    """Whether to intersect in closed form (True) or with Mitsuba (False)."""
+    if not isinstance(intersector, str) or intersector not in INTERSECTORS:
+        raise ValueError(f"render(): intersector must be one of {', '.join(INTERSECTORS)}, "
+                         f"got {intersector!r}")
+    analytic = all(analytic_shape(obj) for obj in objects)
+    if intersector == "analytic" and not analytic:
+        shapes = sorted({o.shape for o in objects if not analytic_shape(o)})
+        raise ValueError(f"render(): intersector='analytic' needs spheres (uniform scale) and "
+                         f"rectangles (positive determinant) only; the scene has {shapes}")
+    return intersector != "mitsuba" and analytic
+
+
+# ------------------------------------------------------------------------------------------
 #  Shading
 # ------------------------------------------------------------------------------------------
 
@@ -263,7 +427,8 @@ def _check_scene(scene: Scene) -> None:
 
 
 def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
-           light_angle: float | None = None, jitter: bool = True) -> mi.TensorXf:
+           light_angle: float | None = None, jitter: bool = True,
+           intersector: str = "auto") -> mi.TensorXf:
     """Render one camera of a scene: linear radiance, ``mi.TensorXf`` of shape [H, W, 3].
 
     Args:
@@ -275,27 +440,33 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
             degrees (right-handed: +x turns toward −z), e.g. to animate ``bump_quad``.
         jitter (bool): False puts samples at their strata's centres (deterministic rays, for
             tests); True (default) jitters them.
+        intersector (str): ``"auto"`` (closed form when every object is analytic, else
+            Mitsuba's ``ray_intersect``), ``"mitsuba"`` or ``"analytic"`` (module docstring).
 
     Returns:
         mi.TensorXf: [height, width, 3]. Differentiable with respect to every grad-enabled
         map tensor (environment texels, height/normal map texels).
 
     Raises:
-        TypeError, ValueError: bad scene, spp, seed or camera index (the message says which).
+        TypeError, ValueError: bad scene, spp, seed, camera index or intersector (the message
+            says which).
     """
     _check_scene(scene)
     spp = _check_spp("render()", spp)
     seed = _check_seed("render()", seed)
     view = scene.camera(camera)
     rotation = light_rotation(light_angle)
+    objects = scene.objects
+    closed_form = _check_intersector(intersector, objects)
 
-    mi_scene = scene.mitsuba_scene()
     ray = primary_rays(view, spp, seed, jitter)
     d = ray.d
 
-    # ---- visibility (Mitsuba) and object dispatch -----------------------------------------
-    objects = scene.objects
-    if objects:
+    # ---- visibility (closed form or Mitsuba) and object dispatch ---------------------------
+    if objects and closed_form:
+        si, hit, masks = _analytic_intersection(objects, ray)
+    elif objects:
+        mi_scene = scene.mitsuba_scene()
         si = mi_scene.ray_intersect(ray)
         hit = si.is_valid()
         masks = _object_masks(scene, mi_scene, si, hit)
@@ -351,6 +522,9 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
 
     # ---- box filter: one reduction over each pixel's spp consecutive lanes -----------------
     height, width = int(view.height), int(view.width)
+    if dr.width(color) != width * height * spp:
+        # nothing per-lane touched the colour (no objects and no environment): a black literal
+        color = color + dr.zeros(mi.Color3f, width * height * spp)
     if spp == 1:
         return mi.TensorXf(dr.ravel(color), shape=(height, width, 3))
     # Channel-major flattening (order="C" for a (3, N) array: all red lanes, then green, then

@@ -3,6 +3,7 @@ against independent numpy formulas (Snell, exact Fresnel, TIR, grazing angles), 
 central finite differences for environment and height texels, and the sampling contract."""
 
 import math
+from pathlib import Path
 
 import drjit as dr
 import mitsuba as mi
@@ -257,3 +258,69 @@ def test09_box_filter_keeps_channels_apart():
         # dyadic values times 1/spp: exact up to 1 ulp of the mean
         np.testing.assert_allclose(image, np.broadcast_to(colour, image.shape), rtol=1e-6,
                                    err_msg=f"spp={spp}")
+
+
+def _intersector_scenes():
+    """Seed scenes of analytic shapes, plus a mixed scene: a rotated, bumped mirror sphere, a
+    non-uniformly scaled diffuse rectangle under a point light and a glass sphere."""
+    from diffenv.scene import load_scene
+    scenes_dir = Path(__file__).resolve().parent.parent / "scenes"
+    scenes = []
+    for name in ("mirror_sphere", "glass_sphere", "orange", "bump_quad"):
+        scene = load_scene(scenes_dir / f"{name}.toml")
+        for view in scene.cameras:
+            view.width, view.height = 64, 48
+        scenes.append((name, scene))
+    rng = np.random.default_rng(0)
+    mixed = Scene(
+        [Camera(width=64, height=48)],
+        [SceneObject("sphere", Material("mirror"), translate=(0.5, 0.2, 0.0), rotate=(20, 30, 40),
+                     scale=0.8, bump=HeightMap(rng.random((16, 16)).astype(np.float32), 0.01)),
+         SceneObject("rectangle", Material("diffuse"), translate=(0, -1, 0), rotate=(-80, 0, 10),
+                     scale=(3, 2, 1)),
+         SceneObject("sphere", Material("glass", ior=1.4), translate=(-1, 0, -0.5), scale=0.6)],
+        environment=LatLongMap(rng.random((16, 32, 3)).astype(np.float32)),
+        lights=[Light("point", position=(2, 3, 4), intensity=(10, 10, 10))])
+    scenes.append(("mixed", mixed))
+    return scenes
+
+
+def test10_closed_form_intersection_matches_mitsuba():
+    """The closed-form sphere/rectangle path renders the same image as Mitsuba's
+    ray_intersect path (seed scenes and a mixed three-object scene), and builds no Mitsuba
+    scene on the way."""
+    for name, scene in _intersector_scenes():
+        fast = np.array(render(scene, spp=4, seed=2))
+        assert scene._mitsuba_cache is None, f"{name}: the closed-form path built a Mitsuba scene"
+        slow = np.array(render(scene, spp=4, seed=2, intersector="mitsuba"))
+        scale = np.maximum(np.abs(slow).max(axis=-1), 1.0)
+        error = (np.abs(fast - slow).max(axis=-1) / scale)
+        # Both paths solve the same equations in float32 in a different order: hit points
+        # differ by a few ulp, which moves a lookup by ~1e-6 of a texel; 1e-3 relative leaves
+        # room for the sun's steep radiance gradient. A silhouette lane can flip between hit
+        # and miss: at most 0.5 % of pixels may exceed it.
+        bad = np.mean(error > 1e-3)
+        assert bad <= 5e-3, f"{name}: {bad:.2%} of pixels differ, max rel. error {error.max():.3g}"
+        assert np.median(error) < 1e-5, f"{name}: median rel. error {np.median(error):.3g}"
+
+
+def test11_intersector_choice_and_fallback():
+    """A cube goes through Mitsuba under "auto" (and equals "mitsuba" exactly);
+    intersector="analytic" refuses it and an unknown intersector is a ValueError."""
+    env = LatLongMap(np.random.default_rng(3).random((8, 16, 3)).astype(np.float32))
+    scene = Scene([Camera(width=16, height=16)], [SceneObject("cube", Material("mirror"),
+                                                              rotate=(30, 45, 0), scale=0.7)],
+                  environment=env)
+    auto = np.array(render(scene, jitter=False))
+    assert scene._mitsuba_cache is not None, "a cube must use Mitsuba's ray_intersect"
+    np.testing.assert_array_equal(auto, np.array(render(scene, jitter=False,
+                                                        intersector="mitsuba")))
+    with pytest.raises(ValueError, match="cube"):
+        render(scene, intersector="analytic")
+    with pytest.raises(ValueError, match="intersector"):
+        render(scene, intersector="embree")
+    # a non-uniformly scaled sphere is not a similarity: Mitsuba handles it
+    squashed = Scene([Camera(width=8, height=8)],
+                     [SceneObject("sphere", Material("mirror"), scale=(1.0, 0.5, 1.0))])
+    from diffenv.render import analytic_shape
+    assert not analytic_shape(squashed.objects[0])

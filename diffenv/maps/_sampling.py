@@ -77,12 +77,36 @@ def unit_direction(d: mi.Vector3f) -> tuple[mi.Vector3f, mi.Bool]:
     input, where ``unit`` is (0, 0, 1) with no gradient path through the invalid value.
     """
     d = mi.Vector3f(d)
-    largest = dr.maximum(dr.maximum(dr.abs(d.x), dr.abs(d.y)), dr.abs(d.z))
+    largest = _largest_component(d)
+    # Vectorised LLVM code flushes denormals (DAZ/FTZ): a denormal component reads as 0, and
+    # rcp(largest) > 2^126 or < 2^-126 (and rcp's derivative −rcp²) leaves the normal range.
+    # So bring every vector's largest component into [2^-49, 2^64] first, by exact powers of
+    # two: tiny vectors are lifted by 2^100 through their bit patterns (exact for denormals;
+    # found by experiments/stability.py), huge ones lowered by 2^-64.
+    tiny = largest < 2.0 ** -40
+    d = dr.select(tiny, _lift_2_100(d), d)
+    d = dr.select(largest > 2.0 ** 64, d * 2.0 ** -64, d)
+    largest = _largest_component(d)
     valid = dr.isfinite(largest) & (largest > 0)
     scaled = d * dr.select(valid, dr.rcp(largest), 0)
     unit = scaled * dr.rsqrt(dr.maximum(dr.squared_norm(scaled), 1))   # norm ≥ 1 when valid
     unit = dr.select(valid, unit, mi.Vector3f(0, 0, 1))
     return unit, valid
+
+
+def _largest_component(d: mi.Vector3f) -> mi.Float:
+    return dr.maximum(dr.maximum(dr.abs(d.x), dr.abs(d.y)), dr.abs(d.z))
+
+
+def _lift_2_100(d: mi.Vector3f) -> mi.Vector3f:
+    """``d · 2^100`` exactly, also for denormal components (read from their bits: a denormal
+    is mantissa · 2^-149, so its lifted value is float(mantissa) · 2^-49)."""
+    def lift(c):
+        bits = dr.reinterpret_array(mi.UInt32, c)
+        mantissa = mi.Float(bits & 0x7FFFFF) * 2.0 ** -49
+        denormal = dr.select((bits >> 31) != 0, -mantissa, mantissa)
+        return dr.select(((bits >> 23) & 0xFF) == 0, denormal, c * 2.0 ** 100)
+    return mi.Vector3f(lift(d.x), lift(d.y), lift(d.z))
 
 
 # ------------------------------------------------------------------------------------------
