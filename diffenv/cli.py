@@ -1,10 +1,12 @@
-"""The ``diffenv`` command line: ``diffenv render`` and ``diffenv demo``.
+"""The ``diffenv`` command line: ``diffenv render``, ``compare``, ``fit`` and ``demo``.
 
 ``diffenv render SCENE -o OUT.exr|OUT.png [--spp N] [--camera I] [--backend llvm|cuda]
 [--light-angle DEG] [--exposure EV] [--seed S] [--width W] [--height H]`` renders one camera of
 a scene file with :func:`diffenv.render.render` and writes it atomically (EXR: linear float;
-PNG/JPEG: exposure-scaled, sRGB-encoded, clipped). ``diffenv demo -o DIR`` renders the seed
-scenes into DIR with a markdown table of render times.
+PNG/JPEG: exposure-scaled, sRGB-encoded, clipped). ``diffenv compare SCENE`` measures error
+against run time of diffenv and Mitsuba's path tracer (:mod:`diffenv.compare`); ``diffenv fit``
+fits maps to target images (:mod:`diffenv.fit`). ``diffenv demo -o DIR`` renders the seed
+scenes into DIR and compares the room scene with Mitsuba, with markdown tables of the results.
 
 Bad input (missing file, malformed TOML, unknown key, spp = 0, unknown backend, unsupported
 output format) prints one ``diffenv: error: ...`` line on stderr and exits with status 2,
@@ -23,8 +25,9 @@ __all__ = ["main", "demo", "build_parser", "DEMO_SCENES", "SCENES_DIR"]
 
 #: The seed scenes shipped with the repository (resolved from this file, not the cwd).
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
-#: Scenes the demo renders (the lead extends this with the Mitsuba comparison, issue 4).
-DEMO_SCENES = ("room_cube", "mirror_sphere")
+#: Scenes the demo renders, and the one it compares with Mitsuba's path tracer.
+DEMO_SCENES = ("room_cube", "mirror_sphere", "glass_sphere", "orange")
+COMPARE_SCENE = "room_cube"
 OUTPUT_FORMATS = (".exr", ".png", ".jpg", ".jpeg")
 EXIT_USAGE = 2
 
@@ -89,10 +92,18 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--height", type=_positive_int, default=None,
                         help="override the camera's height in pixels")
 
-    demo_cmd = commands.add_parser("demo", help="render the seed scenes into a folder")
+    demo_cmd = commands.add_parser(
+        "demo", help="render the seed scenes and compare the room scene with Mitsuba")
     demo_cmd.add_argument("-o", "--output", required=True, help="output folder (created)")
     demo_cmd.add_argument("--spp", type=_positive_int, default=16, help="samples per pixel (16)")
     demo_cmd.add_argument("--backend", choices=("llvm", "cuda"), default=None)
+    demo_cmd.add_argument("--no-compare", dest="compare", action="store_false",
+                          help="skip the comparison with Mitsuba's path tracer")
+
+    from .compare import add_subparser as add_compare_subparser
+    from .fit import add_fit_subparser
+    add_compare_subparser(commands)
+    add_fit_subparser(commands)
     return parser
 
 
@@ -149,13 +160,16 @@ def _render_command(args) -> int:
     return 0
 
 
-def demo(out_dir, spp: int = 16, scenes=DEMO_SCENES) -> list[dict]:
-    """Render the seed ``scenes`` to ``out_dir/<name>.png`` and ``.exr`` and write
-    ``out_dir/demo.md``, a markdown table of render times (first call, with compilation).
+def demo(out_dir, spp: int = 16, scenes=DEMO_SCENES, compare_scene: str | None = COMPARE_SCENE
+         ) -> list[dict]:
+    """Render the seed ``scenes`` to ``out_dir/<name>.png`` and ``.exr``, compare
+    ``compare_scene`` with Mitsuba's path tracer (:func:`diffenv.compare.compare`, outputs in
+    ``out_dir/compare_<name>/``), and write ``out_dir/demo.md``: render times (first call, with
+    compilation) and the comparison's error-against-time table.
 
     Returns:
         list[dict]: one row per scene: ``scene``, ``width``, ``height``, ``spp``, ``seconds``,
-        ``png``, ``exr``. Extend by adding columns/rows before the table is written.
+        ``png``, ``exr``.
     """
     import numpy as np
 
@@ -181,8 +195,20 @@ def demo(out_dir, spp: int = 16, scenes=DEMO_SCENES) -> list[dict]:
              "|---|---|---|---|---|"]
     lines += [f"| {r['scene']} | {r['width']}x{r['height']} | {r['spp']} | {r['seconds']:.2f} "
               f"| [{r['png']}]({r['png']}), [{r['exr']}]({r['exr']}) |" for r in rows]
+    text = "# diffenv demo\n\n" + "\n".join(lines) + "\n"
+    if compare_scene is not None:
+        from .compare import compare, markdown_table
+        print(f"diffenv demo: comparing {compare_scene} with Mitsuba's path tracer ...",
+              file=sys.stderr, flush=True)
+        result = compare(_load(str(SCENES_DIR / f"{compare_scene}.toml")),
+                         out_dir / f"compare_{compare_scene}", name=compare_scene, progress=True)
+        table = markdown_table(result)
+        print(table, file=sys.stderr, flush=True)
+        text += (f"\n## {compare_scene}: error against run time, diffenv vs Mitsuba `path`\n\n"
+                 f"Plot, CSV and error images: [compare_{compare_scene}/]"
+                 f"(compare_{compare_scene}/)\n\n{table}\n")
     with atomic_write(out_dir / "demo.md") as stream:
-        stream.write("# diffenv demo\n\n" + "\n".join(lines) + "\n")
+        stream.write(text)
     return rows
 
 
@@ -194,8 +220,12 @@ def main(argv=None) -> int:
         args = build_parser().parse_args(argv)
         if args.command == "render":
             return _render_command(args)
+        if args.command == "compare":
+            return args.func(args)
+        if args.command == "fit":
+            return args.handler(args)
         _set_backend(args.backend)
-        demo(args.output, spp=args.spp)
+        demo(args.output, spp=args.spp, compare_scene=COMPARE_SCENE if args.compare else None)
         return 0
     except CliError as error:
         print(f"diffenv: error: {error}", file=sys.stderr)

@@ -363,6 +363,8 @@ def add_subparser(subparsers):
 
 def configure_parser(parser):
     parser.add_argument("scene", help="scene file (.toml)")
+    parser.add_argument("--backend", choices=("llvm", "cuda"), default=None,
+                        help="Dr.Jit backend (default: CUDA with a GPU, else LLVM)")
     parser.add_argument("-o", "--out", default=None,
                         help="output folder (default: out/compare/<scene name>)")
     parser.add_argument("--diffenv-spp", type=int, nargs="+", default=[1, 4, 16])
@@ -380,7 +382,10 @@ def configure_parser(parser):
 
 
 def run_from_args(args) -> int:
+    from . import set_backend
     from .scene import load_scene
+    if getattr(args, "backend", None):
+        set_backend(args.backend)
     scene = load_scene(args.scene)
     if args.size is not None:
         for cam in scene.cameras:

@@ -66,10 +66,12 @@ def test03_bad_input_exits_2_without_output(tmp_path, capsys, args, message):
 
 
 def test04_demo_writes_images_and_table(tmp_path):
-    """demo(out_dir) renders room_cube and mirror_sphere to PNG and EXR with a time table."""
-    from diffenv.cli import demo
-    rows = demo(tmp_path / "demo", spp=1)
-    assert [r["scene"] for r in rows] == ["room_cube", "mirror_sphere"]
+    """demo(out_dir) renders the demo scenes to PNG and EXR with a time table (the Mitsuba
+    comparison it adds is covered by test06 through the same compare command)."""
+    from diffenv.cli import DEMO_SCENES, demo
+    rows = demo(tmp_path / "demo", spp=1, compare_scene=None)
+    assert [r["scene"] for r in rows] == list(DEMO_SCENES)
+    assert "room_cube" in DEMO_SCENES and "mirror_sphere" in DEMO_SCENES
     table = (tmp_path / "demo" / "demo.md").read_text(encoding="utf-8")
     assert "| room_cube |" in table and "| mirror_sphere |" in table, table
     for row in rows:
@@ -84,3 +86,20 @@ def test05_python_dash_m_diffenv(tmp_path):
                             timeout=120)
     assert result.returncode == 2, result.stderr
     assert "not found" in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
+def test06_compare_and_fit_are_wired(tmp_path, capsys, monkeypatch):
+    """`diffenv compare` runs end to end on the room scene (tiny: 12² pixels, few spp) and writes
+    its table, CSV and plot; `diffenv fit` is registered and rejects a bad lr with status 2."""
+    monkeypatch.setenv("DIFFENV_CACHE", str(tmp_path / "cache"))   # keep the user's cache clean
+    out = tmp_path / "cmp"
+    status = main(["compare", str(SCENES_DIR / "room_cube.toml"), "--size", "12",
+                   "--diffenv-spp", "1", "4", "--mitsuba-budget", "4", "--reference-spp", "16",
+                   "--repeats", "3", "-o", str(out)])
+    assert status == 0, capsys.readouterr().err
+    for name in ("table.md", "measurements.csv", "error_vs_time.png"):
+        assert (out / name).is_file(), sorted(p.name for p in out.iterdir())
+    status = main(["fit", str(SCENES_DIR / "room_cube.toml"), "--targets", "missing.exr",
+                   "--param", "environment", "--lr", "-1", "-o", str(tmp_path / "fit")])
+    err = capsys.readouterr().err
+    assert status == 2 and "Traceback" not in err, err
