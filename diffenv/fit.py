@@ -61,10 +61,28 @@ loss is scattered into a device buffer, read in one transfer when logging. Wall 
 iteration is taken on the host after the step's kernels were launched; it is exact (synchronised)
 at every logging iteration and the host submission time in between.
 
+Decorrelated gradients
+----------------------
+With jittered samples each view is rendered *twice* per iteration, as Mitsuba's ``mi.render``
+does with ``seed`` and ``seed_grad`` (mitsuba3@v3.9.1:src/python/python/util.py ``render``,
+which refuses seed_grad == seed "to ensure unbiased gradient computation"): a primal image x₁
+(no AD) gives the loss value and ρ'(x₁), an independent image x₂ carries the derivative, so
+the step follows ρ'(x₁)·∂x₂/∂θ. For L2 its expectation is exactly the gradient of
+(E x − y)² (x₁, x₂ independent). Back-propagating ρ through the *same* samples instead gives
+the gradient of E[(x − y)²] = (E x − y)² + Var x (DERIVED): the fit also minimises the
+render's per-pixel variance and converges to a map flattened across every edge that a pixel
+footprint straddles. Measured on the lat-long peer study (experiments/results/
+fit_envmap_peer.md: 16×32 texels, 6 views, spp 1): at the true map the seed-averaged gradient
+is 13× larger with shared samples than with decorrelated ones (whose remainder is seed noise,
+the size of Mitsuba prb's); the shared-sample fit ends at a lower per-sample loss than the
+truth itself. ``decorrelate=False`` restores the shared, cheaper, biased estimator; with
+``jitter=False`` the samples are deterministic and one render is used.
+
 Seeds and views
 ---------------
 Iteration k renders view j with seed hash(seed, k, j) (decorrelated across iterations and
-views). With ``views_per_iteration = m`` an iteration uses m distinct targets drawn by
+views) and its primal image with hash(seed, k, j, "primal"). With ``views_per_iteration = m``
+an iteration uses m distinct targets drawn by
 ``numpy.random.default_rng([seed, k])``: the choice depends only on (seed, k), so a resumed fit
 draws the same views as an uninterrupted one.
 
@@ -96,7 +114,7 @@ import mitsuba as mi
 import numpy as np
 
 __all__ = ["fit", "Target", "FitResult", "Progress", "resolve_parameter", "texel_coverage",
-           "guard_gradient",
+           "decorrelated", "guard_gradient",
            "add_fit_subparser", "fit_command", "LOSSES", "SMOOTHNESS", "PARAMETERIZATIONS",
            "SCHEDULES", "CHECKPOINT_NAME"]
 
@@ -608,10 +626,28 @@ def _schedule_factor(schedule, iteration: int, iterations: int) -> float:
     return 1.0
 
 
-def _render_seed(seed: int, iteration: int, view: int) -> int:
-    """A 31-bit seed per (fit seed, iteration, view): SHA-256, so no two share a pattern."""
-    digest = hashlib.sha256(f"diffenv-fit:{seed}:{iteration}:{view}".encode()).digest()
+def _render_seed(seed: int, iteration: int, view: int, stream: str = "") -> int:
+    """A 31-bit seed per (fit seed, iteration, view, stream): SHA-256, so no two share a
+    pattern. ``stream`` separates the gradient render ("") from the primal one ("primal")."""
+    digest = hashlib.sha256(f"diffenv-fit:{seed}:{iteration}:{view}{stream}".encode()).digest()
     return int.from_bytes(digest[:4], "little") & 0x7FFFFFFF
+
+
+def decorrelated(gradient_image: mi.TensorXf, primal_image: mi.TensorXf) -> mi.TensorXf:
+    """An image whose *value* is ``primal_image`` and whose *derivative* is that of
+    ``gradient_image`` (module docstring, "Decorrelated gradients").
+
+    A loss ρ of the result back-propagates ρ'(primal)·∂gradient_image/∂θ: the value of
+    ``gradient_image − detach(gradient_image)`` is exactly 0, its derivative that of the image.
+
+    Args:
+        gradient_image (mi.TensorXf): a render with AD (its samples carry the derivative).
+        primal_image (mi.TensorXf): an independent render of the same view (detached here).
+
+    Returns:
+        mi.TensorXf: same shape as the inputs.
+    """
+    return dr.detach(primal_image) + (gradient_image - dr.detach(gradient_image))
 
 
 def _views_of_iteration(count: int, per_iteration: int | None, seed: int, iteration: int):
@@ -760,7 +796,7 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         beta_1: float = 0.9, beta_2: float = 0.999, output_dir=None,
         checkpoint_interval: int | None = 100, log_interval: int = 10, resume: bool = False,
         progress: bool = False, callback: Callable[[Progress], None] | None = None,
-        comparison: bool = True, jitter: bool = True) -> FitResult:
+        comparison: bool = True, jitter: bool = True, decorrelate: bool = True) -> FitResult:
     """Fit map tensors of ``scene`` so that its renders match ``targets`` (module docstring).
 
     Example::
@@ -809,6 +845,10 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         comparison (bool): write ``comparison.png`` at the end (renders every target once).
         jitter (bool): jitter pixel samples (``render(jitter=...)``); False samples the strata
             centres, a noise-free loss for targets rendered the same way (tests).
+        decorrelate (bool): with jitter, render the loss's primal image and the image that is
+            differentiated with independent samples (module docstring, "Decorrelated
+            gradients"): two renders per view, an unbiased gradient. False: one render,
+            whose gradient is biased towards blurred maps at spp = 1.
 
     Returns:
         FitResult: fitted tensors and per-iteration histories.
@@ -867,6 +907,7 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         "schedule": schedule if isinstance(schedule, str) else "callable",
         "iterations": iterations if schedule != "constant" else None,
         "betas": [beta_1, beta_2], "radiance_range": list(radiance_range), "jitter": jitter,
+        "decorrelate": decorrelate and jitter,
         "height_bound": height_bound,
     }
 
@@ -939,6 +980,13 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
                     image = render(scene, spp=spp, seed=_render_seed(seed, iteration, j),
                                    camera=view.camera, light_angle=view.light_angle,
                                    jitter=jitter)
+                    if decorrelate and jitter:
+                        with dr.suspend_grad():
+                            primal = render(scene, spp=spp,
+                                            seed=_render_seed(seed, iteration, j, "primal"),
+                                            camera=view.camera, light_angle=view.light_angle,
+                                            jitter=True)
+                        image = decorrelated(image, primal)
                 data = data + _data_term(loss, image, view)
             data = data * (1.0 / len(chosen))
             regular = mi.Float(0.0)
@@ -1127,7 +1175,8 @@ def add_fit_subparser(subparsers):
     [--masks m.png ...] --param environment [--param objects.0.bump] --iterations N --lr X
     [--loss l2|l1|relative|log] [--spp N] [--seed S] [--views K] [--init scene|VALUE|FILE]
     [--parameterization auto|log|linear] [--smoothness tv:1e-3] [--schedule constant|cosine|
-    exponential] [--checkpoint-every N] [--log-every N] -o DIR [--resume] [--no-progress]``.
+    exponential] [--checkpoint-every N] [--log-every N] -o DIR [--resume] [--no-progress]
+    [--shared-samples]``.
     The handler (``args.handler(args)``, :func:`fit_command`) returns the exit status.
     """
     parser = subparsers.add_parser("fit", help="fit an environment/height map to target images")
@@ -1156,6 +1205,9 @@ def add_fit_subparser(subparsers):
     parser.add_argument("-o", "--output", required=True, help="output folder (created)")
     parser.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--shared-samples", action="store_true",
+                        help="one render per view for loss and gradient (cheaper, biased; "
+                             "default: independent samples, fit(decorrelate=True))")
     parser.add_argument("--backend", choices=("llvm", "cuda"), default=None)
     parser.set_defaults(handler=fit_command)
     return parser
@@ -1196,7 +1248,8 @@ def fit_command(args) -> int:
                      else _parse_smoothness(args.smoothness),
                      schedule=args.schedule, output_dir=args.output,
                      checkpoint_interval=args.checkpoint_every, log_interval=args.log_every,
-                     resume=args.resume, progress=not args.no_progress)
+                     resume=args.resume, progress=not args.no_progress,
+                     decorrelate=not args.shared_samples)
     except KeyboardInterrupt:
         print(f"diffenv fit: interrupted; state saved in {args.output} (continue with --resume)",
               file=sys.stderr)

@@ -3,8 +3,9 @@
     python -m experiments.fit_envmap [--resolution 16] [--size 48] [--iterations 80]
         [--views 1 3 6] [--ref-spp 64] [--lr 0.05] [--no-peer] [--no-stiff] [-o experiments/results]
 
-Bigger runs: ``--resolution 32`` or ``64`` (6×32², 6×64² cube maps), ``--size 128``,
-``--iterations 400``, ``--ref-spp 512``.
+Bigger runs (the issue's 6×32² and 6×64² cube maps; their files get a ``_cube<N>`` suffix):
+``--resolution 32 --size 96 --no-peer --no-stiff``, ``--resolution 64 --size 128 --no-peer
+--no-stiff``.
 
 Three studies, all written atomically to the output folder:
 
@@ -16,14 +17,19 @@ Three studies, all written atomically to the output folder:
    constant 0.5 (log radiance). Error: PSNR (peak = the truth's max) over the texels the K views
    see (:func:`diffenv.fit.texel_coverage`), against iterations and wall time (the time spent
    computing the PSNR is excluded); the error image is |fit − truth| as a cross.
-2. The peer (``fit_envmap_peer.md``, ``fit_envmap_peer.png``): the same recovery for a lat-long
-   map (N × 2N, so both tools fit the same texels) from the same Mitsuba targets, once with
-   diffenv.fit (linear parameterisation, clamped ≥ 0) and once with Mitsuba's ``prb``
+2. The peer (``fit_envmap_peer.md``, ``fit_envmap_peer.png``, ``fit_envmap_peer_error.png``):
+   the same recovery for a lat-long map (N × 2N, so both tools fit the same texels) from the
+   same Mitsuba targets, with diffenv.fit (linear parameterisation, clamped ≥ 0; once with its
+   default decorrelated primal/gradient samples and once with ``decorrelate=False``, the
+   shared-sample estimator that stalled at 12 dB before) and with Mitsuba's ``prb``
    integrator and the ``envmap`` emitter's ``data`` as the parameter (mi.ad.Adam = dr.opt.Adam,
    same lr and betas, clamped ≥ 0, seed/seed_grad advanced each iteration). Mitsuba 3.9 stores
    ``data`` as (H, W + 2, 3) with halo columns (conventions.md §3.1): the error is measured on
-   the real columns 1..W. Both curves in one plot; the table gives the time each needs to reach
-   the same PSNR (the worse of the two final PSNRs).
+   the real columns 1..W. All curves in one plot; the table gives the time each needs to reach
+   the same PSNR (the worse final PSNR of diffenv.fit and Mitsuba prb), the PSNR without the
+   two barely observed pole rows, the error per texel row, and the seed-averaged gradient at
+   the true map of each estimator (~0 for an unbiased one; diffenv/fit.py, "Decorrelated
+   gradients").
 3. Stiff cases (``fit_envmap_stiff.md``, ``fit_envmap_stiff.png``): a sky with a sun 1e4 and 1e6
    times brighter than the sky, fitted with log and linear parameterisations at lr 0.05 and
    1.0; reports whether any parameter became non-finite (never: gradient guard, projection and
@@ -46,7 +52,7 @@ import mitsuba as mi
 import numpy as np
 
 from diffenv import procedural
-from diffenv.fit import fit, texel_coverage
+from diffenv.fit import decorrelated, fit, texel_coverage
 from diffenv.io import atomic_path, atomic_write, write_image
 from diffenv.maps import CubeMap, LatLongMap
 from diffenv.reference import reference
@@ -55,6 +61,8 @@ from diffenv.scene import Camera, scene_from_dict
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
 
+#: Default cube face N (the recovery study's files carry no suffix at this size).
+DEFAULT_RESOLUTION = 16
 #: Camera positions (distance 4 from the sphere), in the order views are added.
 CAMERA_ORIGINS = ((0, 0, 4), (4, 0, 0), (0, 0, -4), (-4, 0, 0), (0, 4, 0.001), (0, -4, 0.001))
 
@@ -118,6 +126,11 @@ def write_text(path, text):
 #  1. Cube-map recovery from K views
 # ------------------------------------------------------------------------------------------
 
+def recovery_suffix(args) -> str:
+    """File-name suffix of the recovery study: none at the default 6×16², else "_cube<N>"."""
+    return "" if args.resolution == DEFAULT_RESOLUTION else f"_cube{args.resolution}"
+
+
 def recovery_study(args, out):
     truth_map = procedural.bake(CubeMap, (6, args.resolution, args.resolution, 3),
                                 procedural.environment("checker", squares=4))
@@ -137,7 +150,8 @@ def recovery_study(args, out):
             scene.environment = CubeMap(truth)
             tracker = ErrorTracker("environment", truth, seen, args.eval_every)
             result = fit(scene, images, iterations=args.iterations, lr=args.lr, init=0.5,
-                         seed=views, callback=tracker, log_interval=args.eval_every)
+                         seed=views, callback=tracker, log_interval=args.eval_every,
+                         schedule=args.schedule)
             curves[(views, source)] = tracker.rows
             lines.append(f"| {views} | {source} | {int(seen.sum())} / {seen.size} | "
                          f"{tracker.rows[0][2]:.2f} | {tracker.rows[-1][2]:.2f} | "
@@ -145,7 +159,8 @@ def recovery_study(args, out):
             if source == "mitsuba":
                 fitted = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
                 error = np.abs(fitted - truth) * seen[..., None]
-                write_image(os.path.join(out, f"fit_envmap_error_K{views}.png"),
+                name = f"fit_envmap{recovery_suffix(args)}_error_K{views}.png"
+                write_image(os.path.join(out, name),
                             CubeMap(error).to_cross(), srgb=False)
 
     def draw(axes):
@@ -160,7 +175,7 @@ def recovery_study(args, out):
             axis.set_ylabel("PSNR over seen texels (dB)")
         axes[0].legend(fontsize=7)
 
-    save_plot(os.path.join(out, "fit_envmap.png"), draw)
+    save_plot(os.path.join(out, f"fit_envmap{recovery_suffix(args)}.png"), draw)
     table_rows = ["", "PSNR (dB) against iterations / wall time (Mitsuba targets):", "",
                   "| K | iteration | wall time (s) | PSNR (dB) |", "|---|---|---|---|"]
     for (views, source), rows in curves.items():
@@ -174,18 +189,10 @@ def recovery_study(args, out):
 # ------------------------------------------------------------------------------------------
 
 def mitsuba_peer_fit(scene, images, truth, seen, args):
-    """Mitsuba prb fit of envmap.data (halo layout (H, W + 2, 3)); returns tracker rows."""
-    from diffenv.reference import envmap_dict
+    """Mitsuba prb fit of envmap.data (halo layout (H, W + 2, 3)); returns (tracker rows,
+    the final real columns 1..W)."""
     height, width = truth.shape[:2]
-    description = {"type": "scene", "integrator": {"type": "prb", "max_depth": 3},
-                   "sphere": {"type": "sphere", "bsdf": {"type": "conductor", "material": "none"}},
-                   "emitter": envmap_dict((height, width, 3), 1.0, None)}
-    for index, camera in enumerate(scene.cameras):
-        description[f"sensor_{index}"] = camera.sensor_dict(1)
-    mscene = mi.load_dict(description)
-    params = mi.traverse(mscene)
-    key = "emitter.data"
-    assert tuple(params[key].shape) == (height, width + 2, 3), params[key].shape
+    mscene, params, key = peer_scene(scene, truth.shape)
     opt = mi.ad.Adam(lr=args.lr)
     opt[key] = mi.TensorXf(np.full((height, width + 2, 3), 0.5, np.float32))
     params.update(opt)
@@ -209,7 +216,77 @@ def mitsuba_peer_fit(scene, images, truth, seen, args):
             score = psnr(data, truth, seen)
             own += time.perf_counter() - tick
             rows.append((done, time.perf_counter() - start - own, score))
-    return rows
+    final = np.asarray(opt[key].numpy()).reshape(height, width + 2, 3)[:, 1:width + 1]
+    return rows, final
+
+
+def gradient_at_truth(scene, images, truth, seeds):
+    """Seed-averaged texel gradient of the L2 loss at the true map (spp 1, all views), for
+    diffenv with shared and with decorrelated samples and for Mitsuba prb (seed != seed_grad).
+
+    At the truth the gradient of (E x − y)² is ~0 (up to the 64-spp targets' noise); what
+    stays after averaging over seeds is the estimator's bias plus seed noise / sqrt(seeds).
+    Returns {name: mean |gradient| per texel summed over channels, as an (H, W) array}.
+    """
+    targets = [mi.TensorXf(image) for image in images]
+    views = len(scene.cameras)
+    result = {}
+    for name in ("shared", "decorrelated"):
+        total = np.zeros(truth.shape)
+        for seed in range(seeds):
+            theta = mi.TensorXf(truth)
+            dr.enable_grad(theta)
+            scene.environment = LatLongMap(truth)
+            scene.environment.data = theta
+            loss = mi.Float(0.0)
+            for camera, target in enumerate(targets):
+                image = render(scene, spp=1, seed=1000 + seeds * camera + seed, camera=camera)
+                if name == "decorrelated":
+                    with dr.suspend_grad():
+                        primal = render(scene, spp=1, seed=500000 + seeds * camera + seed,
+                                        camera=camera)
+                    image = decorrelated(image, primal)
+                loss += dr.mean(dr.square(image - target), axis=None)
+            dr.backward(loss * (1.0 / views))
+            total += np.asarray(dr.grad(theta).numpy()).reshape(truth.shape)
+        result[f"diffenv, {name} samples"] = np.abs(total / seeds).sum(axis=-1)
+    scene.environment = LatLongMap(truth)
+    mscene, params, key = peer_scene(scene, truth.shape)
+    height, width = truth.shape[:2]
+    total = np.zeros((height, width + 2, 3))
+    for seed in range(seeds):
+        data = mi.TensorXf(np.concatenate([truth[:, -1:], truth, truth[:, :1]], axis=1))
+        dr.enable_grad(data)
+        params[key] = data
+        params.update()
+        loss = mi.Float(0.0)
+        for camera, target in enumerate(targets):
+            image = mi.render(mscene, params, sensor=camera, spp=1, seed=2 * seed + 1,
+                              seed_grad=2 * seed + 2)
+            loss += dr.mean(dr.square(image - target), axis=None)
+        dr.backward(loss * (1.0 / views))
+        total += np.asarray(dr.grad(data).numpy()).reshape(total.shape)
+    # parameters_changed refreshes the halo from the real columns in a copy (conventions.md
+    # §3.1), so the halo columns of the leaf get no gradient: the real columns are all of it.
+    result["Mitsuba prb (seed != seed_grad)"] = np.abs(total[:, 1:width + 1] / seeds).sum(-1)
+    return result
+
+
+def peer_scene(scene, shape):
+    """Mitsuba scene (prb, mirror sphere, envmap of ``shape``, one sensor per camera), its
+    parameters and the envmap data key."""
+    from diffenv.reference import envmap_dict
+    height, width = shape[:2]
+    description = {"type": "scene", "integrator": {"type": "prb", "max_depth": 3},
+                   "sphere": {"type": "sphere", "bsdf": {"type": "conductor", "material": "none"}},
+                   "emitter": envmap_dict((height, width, 3), 1.0, None)}
+    for index, camera in enumerate(scene.cameras):
+        description[f"sensor_{index}"] = camera.sensor_dict(1)
+    mscene = mi.load_dict(description)
+    params = mi.traverse(mscene)
+    key = "emitter.data"
+    assert tuple(params[key].shape) == (height, width + 2, 3), params[key].shape
+    return mscene, params, key
 
 
 def peer_study(args, out):
@@ -221,20 +298,47 @@ def peer_study(args, out):
     scene = mirror_scene(LatLongMap(truth), views, args.size, height)
     seen = texel_coverage(scene, spp=4)
     images = [np.asarray(reference(scene, spp=args.ref_spp, camera=c)) for c in range(views)]
-    scene.environment = LatLongMap(truth)
-    tracker = ErrorTracker("environment", truth, seen, args.eval_every)
-    fit(scene, images, iterations=args.iterations, lr=args.lr, init=0.5,
-        parameterization="linear", callback=tracker, log_interval=args.eval_every)
-    curves = {"diffenv.fit": tracker.rows,
-              "Mitsuba prb": mitsuba_peer_fit(scene, images, truth, seen, args)}
-    goal = min(rows[-1][2] for rows in curves.values())
+    curves, finals = {}, {}
+    for name, decorrelate in (("diffenv.fit", True), ("diffenv.fit, shared samples", False)):
+        scene.environment = LatLongMap(truth)
+        tracker = ErrorTracker("environment", truth, seen, args.eval_every)
+        result = fit(scene, images, iterations=args.iterations, lr=args.lr, init=0.5,
+                     parameterization="linear", callback=tracker, log_interval=args.eval_every,
+                     decorrelate=decorrelate)
+        curves[name] = tracker.rows
+        finals[name] = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
+    curves["Mitsuba prb"], finals["Mitsuba prb"] = mitsuba_peer_fit(scene, images, truth, seen,
+                                                                    args)
+    goal = min(curves[name][-1][2] for name in ("diffenv.fit", "Mitsuba prb"))
+    interior = np.zeros_like(seen)
+    interior[1:-1] = seen[1:-1]        # without the pole rows (barely observed, see below)
     lines = [f"Lat-long {height}×{2 * height}, K = {views} views, {args.iterations} iterations, "
-             f"lr {args.lr}, targets: Mitsuba path tracer at {args.ref_spp} spp.", "",
-             f"| method | final PSNR (dB) | total time (s) | time to reach {goal:.2f} dB (s) |",
-             "|---|---|---|---|"]
+             f"lr {args.lr}, linear radiance clamped ≥ 0, init 0.5, spp 1, targets: Mitsuba "
+             f"path tracer at {args.ref_spp} spp. PSNR over the {int(seen.sum())} seen texels "
+             f"(peak = the truth's max); the last column leaves out the two pole rows.", "",
+             f"| method | final PSNR (dB) | best PSNR (dB) | total time (s) | time to reach "
+             f"{goal:.2f} dB (s) | final PSNR, rows 1..{height - 2} (dB) |",
+             "|---|---|---|---|---|---|"]
     for name, rows in curves.items():
         reach = next((t for _, t, p in rows if p >= goal), math.nan)
-        lines.append(f"| {name} | {rows[-1][2]:.2f} | {rows[-1][1]:.2f} | {reach:.2f} |")
+        lines.append(f"| {name} | {rows[-1][2]:.2f} | {max(p for _, _, p in rows):.2f} | "
+                     f"{rows[-1][1]:.2f} | {reach:.2f} | "
+                     f"{psnr(finals[name], truth, interior):.2f} |")
+    lines += ["", "Mean |fitted − truth| per texel row (row 0 = +Y pole, averaged over columns "
+              "and channels):", "", "| method | " + " | ".join(str(r) for r in range(height))
+              + " |", "|---|" + "---|" * height]
+    for name, value in finals.items():
+        per_row = np.abs(value - truth).mean(axis=(1, 2))
+        lines.append(f"| {name} | " + " | ".join(f"{e:.3f}" for e in per_row) + " |")
+
+    grads = gradient_at_truth(scene, images, truth, args.gradient_seeds)
+    lines += ["", f"Texel gradient of the L2 loss **at the true map**, averaged over "
+              f"{args.gradient_seeds} seeds (spp 1, 6 views); an unbiased estimator gives ~0 "
+              f"there (seed noise / √{args.gradient_seeds} and the targets' noise):", "",
+              "| estimator | mean over texels of abs(E[∇]) | the same, rows 1..H−2 |",
+              "|---|---|---|"]
+    for name, grad in grads.items():
+        lines.append(f"| {name} | {grad.mean():.3e} | {grad[1:-1].mean():.3e} |")
 
     def draw(axes):
         for name, rows in curves.items():
@@ -249,6 +353,27 @@ def peer_study(args, out):
             axis.legend()
 
     save_plot(os.path.join(out, "fit_envmap_peer.png"), draw)
+    errors = [np.abs(finals[name] - truth) * seen[..., None] for name in finals]
+    panel = np.concatenate([np.pad(e, ((1, 1), (1, 1), (0, 0)), constant_values=1.0)
+                            for e in [truth] + errors], axis=0)
+    zoom = max(1, 256 // panel.shape[1])        # texels as visible blocks
+    write_image(os.path.join(out, "fit_envmap_peer_error.png"),
+                np.repeat(np.repeat(panel, zoom, axis=0), zoom, axis=1), srgb=False)
+    lines += ["", "Reading the tables: \"diffenv.fit, shared samples\" (``decorrelate=False``) "
+              "back-propagates the loss through the same spp-1 samples that give its value, as "
+              "diffenv.fit did before; its gradient is that of E[(x − y)²] = (E x − y)² + Var x "
+              "(nonzero at the truth, third table), so it also flattens the render's variance "
+              "at every checker edge a pixel straddles (rows 3/4 and 11/12, columns 4k − 1 "
+              "and 4k in the error image) and stalls. The default renders the primal image and the "
+              "differentiated one with independent seeds, as Mitsuba's seed/seed_grad "
+              "(diffenv/fit.py, \"Decorrelated gradients\"): its gradient at the truth drops "
+              "to Mitsuba's noise level and its error per row matches Mitsuba's. What is left of "
+              "the PSNR gap to ~33 dB is the two pole rows, for both tools (row error ~0.2–0.4: "
+              "all W texels of a pole row meet at one direction and are seen only within "
+              "π/(H − 1) of the pole); with a constant lr Adam's noise walk there lowers the "
+              "PSNR of both after its peak."]
+    lines += ["", "`fit_envmap_peer_error.png`, top to bottom: the truth, then |fit − truth| of "
+              + "; ".join(finals) + " (linear, 1 = white; one block per texel)."]
     return lines
 
 
@@ -299,14 +424,20 @@ def stiff_study(args, out):
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--resolution", type=int, default=16, help="cube face N (lat-long N×2N)")
+    parser.add_argument("--resolution", type=int, default=DEFAULT_RESOLUTION,
+                        help="cube face N (lat-long N×2N)")
     parser.add_argument("--size", type=int, default=48, help="image width = height")
     parser.add_argument("--iterations", type=int, default=80)
     parser.add_argument("--stiff-iterations", type=int, default=40)
     parser.add_argument("--views", type=int, nargs="+", default=[1, 3, 6])
     parser.add_argument("--ref-spp", type=int, default=64)
     parser.add_argument("--lr", type=float, default=0.05)
+    parser.add_argument("--schedule", default="constant", choices=("constant", "cosine",
+                                                                   "exponential"),
+                        help="lr schedule of the cube-map recovery fits")
     parser.add_argument("--eval-every", type=int, default=5)
+    parser.add_argument("--gradient-seeds", type=int, default=32,
+                        help="seeds averaged for the gradient-at-the-truth check (peer study)")
     parser.add_argument("--no-recovery", action="store_true")
     parser.add_argument("--no-peer", action="store_true")
     parser.add_argument("--no-stiff", action="store_true")
@@ -319,10 +450,11 @@ def main(argv=None) -> int:
               f"{os.cpu_count()} CPU threads visible.\n\n")
     if not args.no_recovery:
         lines = recovery_study(args, args.output)
-        write_text(os.path.join(args.output, "fit_envmap.md"),
+        write_text(os.path.join(args.output, f"fit_envmap{recovery_suffix(args)}.md"),
                    "# Cube-map recovery from K mirror-sphere views\n\n" + header +
                    f"Cube map 6×{args.resolution}², images {args.size}², {args.iterations} "
-                   f"iterations, lr {args.lr}, log radiance, init 0.5.\n\n" + "\n".join(lines) +
+                   f"iterations, lr {args.lr} ({args.schedule} schedule), log radiance, "
+                   f"init 0.5, spp 1.\n\n" + "\n".join(lines) +
                    "\n")
     if not args.no_peer:
         lines = peer_study(args, args.output)

@@ -260,3 +260,31 @@ def test10_outputs_written(np_rng, tmp_path):
                 init=str(tmp_path / "environment.npy"), parameterization="linear")
     assert np.allclose(np.array(again.params["environment"]).reshape(truth.shape), fitted,
                        rtol=0, atol=1e-6), "init from .npy did not restore the map"
+
+
+def test11_decorrelated_gradient_keeps_the_truth():
+    """Started at the true lat-long checker with a 256-spp target and spp = 1 jittered renders,
+    the decorrelated fit (independent primal and gradient samples) stays near the truth, while
+    the shared-sample one drifts ≥ 2× further: its gradient is that of E[(x − y)²], which also
+    minimises the render's variance and flattens the checker's edges (diffenv/fit.py)."""
+    from diffenv import procedural
+    height = 8
+    truth = np.array(procedural.bake(LatLongMap, (height, 2 * height, 3),
+                                     procedural.environment("checker", squares=2)).data)
+    camera = {"origin": [0, 0, 4], "fov": 40, "width": 24, "height": 24}
+    scene = scene_from_dict({"camera": camera, "objects": MIRROR["objects"]})
+    scene.environment = LatLongMap(truth)
+    target = np.array(render(scene, spp=256, seed=7))
+    seen = texel_coverage(scene, spp=4, threshold=0.05)
+    drift = {}
+    for decorrelate in (True, False):
+        scene.environment = LatLongMap(truth)
+        result = fit(scene, [target], iterations=60, lr=0.02, parameterization="linear",
+                     decorrelate=decorrelate, log_interval=60, comparison=False)
+        fitted = np.array(result.params["environment"]).reshape(truth.shape)
+        drift[decorrelate] = float(np.sqrt(np.mean(np.square(fitted - truth)[seen])))
+    # Measured over fit seeds 0..4: decorrelated RMS drift 0.023..0.030 (Adam's noise walk at
+    # lr 0.02), shared 0.067..0.079; 0.045 and the factor 2 leave margin on both sides.
+    assert drift[True] < 0.045, f"decorrelated drift {drift[True]:.4f} (expected < 0.045)"
+    assert drift[False] > 2 * drift[True], \
+        f"shared drift {drift[False]:.4f} vs decorrelated {drift[True]:.4f}: expected ≥ 2×"
