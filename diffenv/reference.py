@@ -31,6 +31,14 @@ Room (``environment = "room"``)
     seamless blending across face edges (half a texel wide) differs (the bitmap clamps).
 Materials
     mirror → ``conductor`` with ``material = "none"`` (reflectance 1, like diffenv's mirror);
+    rough_mirror → ``roughconductor`` with ``distribution = "ggx"``, the same ``alpha``,
+    ``material = "none"`` and ``specular_reflectance = color``: Mitsuba then uses F = 1 times
+    the reflectance, i.e. exactly diffenv's constant Fresnel F = color, with the same GGX D
+    and separable Smith G (mitsuba3@v3.9.1:src/bsdfs/roughconductor.cpp, microfacet.h);
+    ``sample_visible`` stays true (it changes only the noise). Neither model scatters more
+    than once between microfacets, so both lose the same energy (the white furnace of
+    tests/test_glossy.py). diffenv's split-sum *bias* against this unbiased estimate is what
+    the glossy comparisons measure;
     glass → ``dielectric`` (``int_ior`` = ior, ``ext_ior`` = 1): a *real* two-interface
     refraction, where diffenv's refraction map has a single interface (so glass scenes measure
     that approximation); diffuse → ``diffuse`` (Lambert, albedo = color);
@@ -47,13 +55,20 @@ Lights
     ``point`` (``intensity``) and ``directional`` (``irradiance``, ``direction`` = travel
     direction, as in Mitsuba). Mitsuba traces shadow rays and interreflections; diffenv's local
     model has neither (that difference is part of what the comparison measures).
-The environment does not light diffuse/phong objects (diffenv's model)
-    When a scene has an environment *and* diffuse/phong objects, light transport is split by
-    linearity into two Mitsuba scenes whose renders are summed: (A) the environment and every
-    object, with diffuse/phong objects turned black (they occlude, reflect nothing), no lights;
-    (B) the lights and every object with its real BSDF, no environment. A's paths are exactly
-    the camera → (mirror/glass)* → environment chains; B's are all paths from the lights. Paths
-    that carry environment light off a diffuse/phong surface are in neither, as in diffenv.
+Who lights diffuse/phong objects (diffenv's model, ``Material.lit_by``)
+    The environment lights a diffuse object only if its ``lit_by`` is ``"environment"`` or
+    ``"both"`` (never phong); the lights light phong and diffuse objects with ``lit_by`` =
+    ``"lights"`` (the default) or ``"both"``. When some object must be dark for one of the two
+    sources, light transport is split by linearity into Mitsuba scenes whose renders are summed:
+    (A) the environment and every object, those not lit by the environment turned black (they
+    occlude, reflect nothing), no lights; (B) the lights and every object, those not lit by
+    lights turned black, no environment (only when the scene has lights). A's paths are the
+    camera → (specular)* → [env-lit diffuse] → environment chains; B's are the paths from the
+    lights. Paths that carry environment light off a diffuse/phong surface that diffenv does not
+    light by the environment are in neither, as in diffenv. An environment-lit diffuse object
+    is a plain ``diffuse`` under the ``envmap``: the path tracer also sees its self-occlusion
+    and inter-reflections, which diffenv's SH irradiance lacks (none on a single convex object
+    under a distant environment). Without any black object, one scene holds everything.
 Bump (``[reference] bump``)
     ``"bumpmap"``: Mitsuba's ``bumpmap`` BSDF around the object's BSDF with the *same* height
     texels (a float ``bitmap``, ``raw``, bilinear, repeat, ``scale`` = HeightMap.scale),
@@ -88,7 +103,7 @@ import mitsuba as mi
 import numpy as np
 
 #: Bump whenever the translation above changes, so stale cached references are not reused.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 #: Lanes per Mitsuba render pass (pixels × spp): bounds the wavefront's memory (a few hundred
 #: bytes per lane in the path integrator) to a few GiB on either backend.
@@ -96,7 +111,7 @@ MAX_LANES_PER_PASS = 1 << 22
 
 ENVIRONMENTS = ("distant", "room")
 BUMPS = ("bumpmap", "displaced")
-SPECULAR = ("mirror", "glass")
+SPECULAR = ("mirror", "glass", "rough_mirror")
 NONSPECULAR = ("diffuse", "phong")
 
 #: GL cube faces (+X, −X, +Y, −Y, +Z, −Z) as (major axis, ∂d/∂sc, ∂d/∂tc): the inverse of the
@@ -277,6 +292,9 @@ def material_bsdf(material, black: bool = False) -> dict:
     kind = material.kind
     if kind == "mirror":
         return {"type": "conductor", "material": "none"}
+    if kind == "rough_mirror":
+        return {"type": "roughconductor", "material": "none", "distribution": "ggx",
+                "alpha": float(material.alpha), "specular_reflectance": _rgb(material.color)}
     if kind == "glass":
         return {"type": "dielectric", "int_ior": float(material.ior), "ext_ior": 1.0}
     if kind in NONSPECULAR and black:
@@ -294,7 +312,7 @@ def material_bsdf(material, black: bool = False) -> dict:
                              "specular_reflectance":
                                  _rgb(2.0 * np.asarray(material.specular, float))}}}
     raise ValueError(f"material_bsdf(): material kind must be one of mirror, glass, diffuse, "
-                     f"phong; got {kind!r}")
+                     f"phong, rough_mirror; got {kind!r}")
 
 
 def height_texels(bump) -> np.ndarray:
@@ -496,19 +514,29 @@ def scene_parts(scene, sensor: dict | None = None, exclude=(), envmap=None) -> l
         envmap: ``envmap_image(scene)`` if already computed (it may resample the map).
 
     Returns:
-        list[dict]: one dict, or two (environment part, lights part) when the environment must
-        not light diffuse/phong objects. A part with key ``"environment"`` still needs its
-        texels, :func:`envmap_image` (``build_scenes`` writes them).
+        list[dict]: one dict, or (environment part, lights part) when some diffuse/phong object
+        must be dark for the environment or for the lights (module docstring; the lights part
+        only exists with lights). A part with key ``"environment"`` still needs its texels,
+        :func:`envmap_image` (``build_scenes`` writes them).
     """
+    from .scene import lit_by_environment, lit_by_lights
     _check_reference_options(scene)
-    kinds = [obj.material.kind for i, obj in enumerate(scene.objects) if i not in exclude]
+    kept = [obj for i, obj in enumerate(scene.objects) if i not in exclude]
     has_env = scene.environment is not None
-    split = has_env and any(k in NONSPECULAR for k in kinds) and bool(scene.lights)
+
+    def dark_for_env(obj) -> bool:
+        return obj.material.kind in NONSPECULAR and not lit_by_environment(obj.material)
+
+    def dark_for_lights(obj) -> bool:
+        return obj.material.kind in NONSPECULAR and not lit_by_lights(obj.material)
+
+    split = (has_env and any(dark_for_env(o) for o in kept)) or \
+        (bool(scene.lights) and any(dark_for_lights(o) for o in kept))
     max_depth = int(scene.reference.max_depth)
     if has_env and scene.reference.environment == "distant":
         image, env_rotation = envmap if envmap is not None else envmap_image(scene)
 
-    def base(with_env: bool, with_lights: bool, black: bool) -> dict:
+    def base(with_env: bool, with_lights: bool, dark) -> dict:
         d = {"type": "scene", "integrator": {"type": "path", "max_depth": max_depth}}
         sensors = [] if sensor is None else [sensor] if isinstance(sensor, dict) else sensor
         for k, one in enumerate(sensors):
@@ -516,7 +544,7 @@ def scene_parts(scene, sensor: dict | None = None, exclude=(), envmap=None) -> l
         for i, obj in enumerate(scene.objects):
             if i in exclude:
                 continue
-            d[f"object_{i}"] = object_dict(obj, i, scene.reference.bump, black=black)
+            d[f"object_{i}"] = object_dict(obj, i, scene.reference.bump, black=dark(obj))
         if with_env and has_env:
             if scene.reference.environment == "room":
                 faces, filt, room_rotation = room_faces(scene)
@@ -530,8 +558,11 @@ def scene_parts(scene, sensor: dict | None = None, exclude=(), envmap=None) -> l
         return d
 
     if split:
-        return [base(True, False, black=True), base(False, True, black=False)]
-    return [base(True, True, black=False)]
+        parts = [base(True, False, dark_for_env)] if has_env else []
+        if scene.lights:
+            parts.append(base(False, True, dark_for_lights))
+        return parts
+    return [base(True, True, lambda obj: False)]
 
 
 def build_scenes(scene, sensor: dict | None = None, exclude=()) -> list[mi.Scene]:

@@ -28,8 +28,24 @@ Conventions
   with relative index ior (entering) or 1/ior (leaving, when the ray hits a back face), total
   internal reflection, and the exact unpolarised dielectric Fresnel reflectance F mixing
   F·L(r) + (1 − F)·L(t) (see :mod:`diffenv.shading.optics`).
-* diffuse / phong: a local model, no shadows, lit only by the scene's lights (the environment
-  does not light them). Two-sided: the normal is turned toward the viewer. With l the unit
+* rough_mirror (issue 7): a GGX conductor (Mitsuba's ``roughconductor``, ``distribution =
+  "ggx"``, Smith's separable G) under the environment, by the **split-sum approximation**
+  (Karis 2013; :mod:`diffenv.shading.envlight`): L = L_α(r)·color·(A + B)(n·v, α), with L_α the
+  GGX-prefiltered environment (:class:`~diffenv.maps.prefilter.PrefilteredCubeMap`) in the
+  mirror direction r and A + B the single-scattering directional albedo (the DFG table at
+  F₀ = 1). The Fresnel term is the *constant* F = color (Mitsuba's ``material = "none"``
+  conductor with ``specular_reflectance = color``), not Schlick's: that is the model Mitsuba
+  evaluates exactly, and for a white conductor (color = 1) the two coincide. One-sided (black
+  where n·v ≤ 0), like Mitsuba's conductors. Its bias is documented in envlight.py (lobe
+  shape at grazing view, product of integrals, prefilter weights); tests/test_glossy.py and
+  experiments/prefiltered.py measure it against Mitsuba.
+* diffuse with ``lit_by = "environment"`` or ``"both"`` (issue 7): albedo/π · E(n), E the
+  order-2 spherical-harmonic irradiance of the environment (Ramamoorthi & Hanrahan 2001,
+  :func:`~diffenv.maps.prefilter.irradiance_sh`) at the (bumped, viewer-facing) shading
+  normal; no self-occlusion (exact for a convex object under a distant environment, up to
+  the order-2 truncation). ``"both"`` adds the lights' contribution below.
+* diffuse (``lit_by = "lights"``, the default, and ``"both"``) / phong: a local model, no
+  shadows, lit by the scene's lights. Two-sided: the normal is turned toward the viewer. With l the unit
   direction to the light and E the irradiance it delivers at normal incidence (point: I/r²,
   directional: the given irradiance), the BRDF is Lambert plus the *normalised modified Phong*
   lobe (Lafortune & Willems 1994; Mitsuba 0.6's ``phong`` plugin):
@@ -39,6 +55,24 @@ Conventions
 
 * Misses see the environment in the ray direction. Every environment lookup is multiplied by
   ``scene.environment_scale``; ``scene.environment = None`` is black.
+
+Prefiltered lighting (rough_mirror, environment-lit diffuse)
+-----------------------------------------------------------
+Built from ``scene.environment`` once per render call, only when the scene needs it:
+the GGX chain only with rough mirrors, with one level at each distinct α of the scene (so the
+lookup reads a level exactly and never blends between roughnesses), and the 9 SH coefficients
+only with environment-lit diffuse objects. A :class:`~diffenv.maps.CubeMap` is prefiltered
+as is; any other map is first resampled to a cube of :data:`PREFILTER_CUBE_RESOLUTION` faces
+(differentiably). Everything is differentiable: gradients reach the base environment texels
+through the resampling, the prefilter quadrature (a custom op with its transposed sum) and the
+SH projection. When the environment's data tensor is **not** grad-enabled the result is cached
+(:func:`environment_lighting`): the key is the identity of the map object and of its data
+tensor *and* the tensor's Dr.Jit variable index (an in-place write such as ``data += 1`` or a
+scatter gives the same Python object a new index, so it is seen), plus the map's frame and
+filter, the α set, the cube resolution and the Mitsuba variant; the entry keeps a reference to
+the tensor, so its ``id`` cannot be reused while cached. Repeated renders (``compare``'s warm
+calls, animation frames) therefore do not re-prefilter; a grad-enabled tensor (a fit) is
+prefiltered on every call, as its gradients require.
 
 Intersection
 ------------
@@ -65,8 +99,9 @@ Leave out what a scene does not need
 ------------------------------------
 Shading code is generated from the scene's contents with plain Python conditions on the scene
 (not on lane data): no bump code without a bump map, no refraction without glass, no light loop
-without lights and diffuse/phong objects, no object dispatch with a single object, and no
-environment lookup without an environment. Nothing is ``dr.detach``-ed and nothing is
+without lights and light-lit diffuse/phong objects, no prefilter (nor its kernels) without
+rough mirrors, no SH code without environment-lit diffuse objects, no object dispatch with a
+single object, and no environment lookup without an environment. Nothing is ``dr.detach``-ed and nothing is
 grad-enabled here: gradients flow to whatever map tensors the caller grad-enabled
 (environment texels, height texels), and to nothing else. tests/test_kernels.py checks this on
 Dr.Jit's kernel history.
@@ -75,21 +110,33 @@ Dr.Jit's kernel history.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .scene import FAR_CLIP, MATERIALS, NEAR_CLIP, Camera, Scene, SceneError
+from .scene import (FAR_CLIP, MATERIALS, NEAR_CLIP, Camera, Scene, SceneError,
+                    lit_by_environment, lit_by_lights)
 
 __all__ = ["render", "primary_rays", "sample_offsets", "light_rotation", "analytic_shape",
-           "INTERSECTORS"]
+           "environment_lighting", "EnvironmentLighting", "clear_lighting_cache",
+           "INTERSECTORS", "PREFILTER_CUBE_RESOLUTION"]
 
 #: Values of ``render(intersector=...)``.
 INTERSECTORS = ("auto", "mitsuba", "analytic")
 #: Relative tolerance on a sphere transform's column norms and orthogonality: beyond it the
 #: transform is not a similarity and the sphere goes through Mitsuba (which assumes one).
 _SIMILARITY_RTOL = 1e-6
+
+#: Face resolution of the cube map a non-cube environment is resampled to before the GGX
+#: prefilter: 64² faces (1.4° texels at a face centre) resolve lobes down to α ≈ 0.03 with
+#: the prefilter's ≥ 4 source texels per α (maps/prefilter.py), and keep the α = 0.05 level's
+#: quadrature (6·64² × 6·64² texel pairs) near a second on two CPU cores. Give the scene a
+#: CubeMap to choose another resolution.
+PREFILTER_CUBE_RESOLUTION = 64
+#: Environments whose prefiltered lighting is kept (least recently used dropped first).
+LIGHTING_CACHE_SIZE = 4
 
 #: R2 sequence constants: 1/g and 1/g², g the plastic number (g³ = g + 1).
 _PLASTIC = 1.32471795724474602596
@@ -407,6 +454,106 @@ def _lights_radiance(scene: Scene, si: mi.SurfaceInteraction3f, d: mi.Vector3f,
     return total
 
 
+# ------------------------------------------------------------------------------------------
+#  Prefiltered environment lighting (module docstring, "Prefiltered lighting")
+# ------------------------------------------------------------------------------------------
+
+class EnvironmentLighting:
+    """What the renderer needs to light rough mirrors and environment-lit diffuse objects.
+
+    Attributes:
+        prefiltered (PrefilteredCubeMap | None): the GGX chain (level 0 = the cube map, one
+            level per requested α), or None when no α was requested.
+        sh (mi.Color3f | None): the 9 order-2 SH radiance coefficients, or None.
+        dfg (DFGTable): the split-sum environment-BRDF table.
+    """
+
+    def __init__(self, env, alphas: tuple, need_sh: bool,
+                 cube_resolution: int = PREFILTER_CUBE_RESOLUTION):
+        from .maps import CubeMap
+        from .maps.prefilter import PrefilteredCubeMap, irradiance_sh
+        from .shading.envlight import DFGTable
+        self.prefiltered = None
+        self.sh = None
+        self.dfg = DFGTable.default()
+        if alphas:
+            # to_cube resamples in world directions, so the cube's frame is the world's.
+            cube = env if isinstance(env, CubeMap) else env.to_cube(int(cube_resolution))
+            self.prefiltered = PrefilteredCubeMap(cube, alphas)
+        if need_sh:
+            self.sh = irradiance_sh(env)
+
+    def specular(self, n: mi.Vector3f, v: mi.Vector3f, alpha, reflectance) -> mi.Color3f:
+        """Split-sum GGX conductor radiance with the constant Fresnel F = ``reflectance``."""
+        from .shading.envlight import specular_split_sum
+        # F₀ = 1 makes the DFG factor A + B, the single-scattering albedo; the constant
+        # Fresnel (Mitsuba's material="none" with specular_reflectance) multiplies it.
+        return specular_split_sum(self.prefiltered, n, v, alpha, 1.0, self.dfg) * reflectance
+
+    def diffuse(self, n: mi.Vector3f, albedo) -> mi.Color3f:
+        """Lambertian radiance albedo/π · E(n) from the SH irradiance."""
+        from .shading.envlight import diffuse_irradiance
+        return diffuse_irradiance(self.sh, n, albedo)
+
+
+_LIGHTING_CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
+
+
+def clear_lighting_cache() -> None:
+    """Forget every cached :class:`EnvironmentLighting` (and the tensors it keeps alive)."""
+    _LIGHTING_CACHE.clear()
+
+
+def _check_alphas(alphas) -> tuple:
+    values = tuple(sorted({float(a) for a in alphas}))
+    if any(not 0 < a <= 1 for a in values):
+        raise ValueError(f"environment_lighting(): every alpha must be in (0, 1], got "
+                         f"{list(values)}")
+    return values
+
+
+def environment_lighting(env, alphas=(), need_sh: bool = False,
+                         cube_resolution: int = PREFILTER_CUBE_RESOLUTION
+                         ) -> EnvironmentLighting:
+    """The prefiltered lighting of ``env`` for GGX ``alphas`` (and SH if ``need_sh``), cached.
+
+    Args:
+        env (EnvironmentMap): the environment (unscaled; the caller applies the scene's
+            ``environment_scale``, the prefilter being linear).
+        alphas (iterable of float): GGX α of the rough materials (duplicates are merged).
+        need_sh (bool): also project onto order-2 spherical harmonics.
+        cube_resolution (int): cube face resolution a non-cube map is resampled to.
+
+    Returns:
+        EnvironmentLighting: rebuilt when ``env.data`` is grad-enabled (gradients must reach
+        its texels), otherwise looked up in a small cache keyed by the tensor's identity and
+        Dr.Jit variable index (module docstring).
+    """
+    alphas = _check_alphas(alphas)
+    data = env.data
+    if dr.grad_enabled(data):
+        return EnvironmentLighting(env, alphas, need_sh, cube_resolution)
+    frame = None if env._to_world is None else tuple(np.asarray(env._to_world).ravel())
+    key = (mi.variant(), id(env), type(env).__name__, id(data), data.array.index, frame,
+           env.filter, alphas, bool(need_sh), int(cube_resolution))
+    entry = _LIGHTING_CACHE.get(key)
+    if entry is not None and entry[0] is data:
+        _LIGHTING_CACHE.move_to_end(key)
+        return entry[1]
+    lighting = EnvironmentLighting(env, alphas, need_sh, cube_resolution)
+    # The entry holds ``data`` itself so that its id (part of the key) stays unique.
+    _LIGHTING_CACHE[key] = (data, lighting)
+    while len(_LIGHTING_CACHE) > LIGHTING_CACHE_SIZE:
+        _LIGHTING_CACHE.popitem(last=False)
+    return lighting
+
+
+def _scaled(scene: Scene, radiance: mi.Color3f) -> mi.Color3f:
+    if scene.environment_scale != 1.0:
+        return radiance * float(scene.environment_scale)
+    return radiance
+
+
 def _check_scene(scene: Scene) -> None:
     if not isinstance(scene, Scene):
         raise TypeError(f"render(): scene must be a diffenv.Scene, got {type(scene).__name__}")
@@ -417,6 +564,13 @@ def _check_scene(scene: Scene) -> None:
         if obj.material.kind == "glass" and not obj.material.ior > 0:
             raise SceneError(f"render(): objects[{index}].material.ior must be > 0, "
                              f"got {obj.material.ior!r}")
+        if obj.material.kind == "rough_mirror" and not 0 < obj.material.alpha <= 1:
+            raise SceneError(f"render(): objects[{index}].material.alpha must be a GGX "
+                             f"alpha in (0, 1], got {obj.material.alpha!r}")
+        if obj.material.kind == "diffuse" and obj.material.lit_by not in (
+                "lights", "environment", "both"):
+            raise SceneError(f"render(): objects[{index}].material.lit_by = "
+                             f"{obj.material.lit_by!r}; allowed: lights, environment, both")
     for index, light in enumerate(scene.lights):
         if light.kind not in ("point", "directional"):
             raise SceneError(f"render(): lights[{index}].kind = {light.kind!r}; allowed: "
@@ -458,6 +612,17 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
     rotation = light_rotation(light_angle)
     objects = scene.objects
     closed_form = _check_intersector(intersector, objects)
+
+    # ---- prefiltered environment lighting (built only for what the scene uses) -------------
+    # Built before anything else reads the environment: the prefilter's custom op
+    # (maps/prefilter.py) returns wrong texel gradients when the same texels already feed an
+    # AD expression recorded before the op (measured; reported to its owner), so the op must be
+    # the first use of the data in the graph.
+    lighting = None
+    rough_alphas = [o.material.alpha for o in objects if o.material.kind == "rough_mirror"]
+    env_lit = any(lit_by_environment(o.material) for o in objects)
+    if scene.environment is not None and (rough_alphas or env_lit):
+        lighting = environment_lighting(scene.environment, rough_alphas, need_sh=env_lit)
 
     ray = primary_rays(view, spp, seed, jitter)
     d = ray.d
@@ -510,15 +675,45 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
         refracted = _environment(scene, transmitted, glass & ~tir)
         color = dr.select(glass, fresnel * color + (1.0 - fresnel) * refracted, color)
 
-    # ---- diffuse / phong under the lights --------------------------------------------------
+    rough_pairs = [(o, m) for o, m in zip(objects, masks) if o.material.kind == "rough_mirror"]
+    env_lit_pairs = [(o, m) for o, m in zip(objects, masks) if lit_by_environment(o.material)]
+
+    # ---- rough mirrors: split-sum GGX ------------------------------------------------------
+    if rough_pairs:
+        rough = kind_mask("rough_mirror")
+        if lighting is not None:
+            rough_masks = [m for _, m in rough_pairs]
+            alpha = _per_lane([float(o.material.alpha) for o, _ in rough_pairs], rough_masks,
+                              mi.Float)
+            reflectance = _per_lane([tuple(o.material.color) for o, _ in rough_pairs],
+                                    rough_masks, mi.Color3f)
+            glossy = _scaled(scene, lighting.specular(n, -d, alpha, reflectance))
+            color = dr.select(rough, glossy, color)
+        else:
+            color = dr.select(rough, 0.0, color)
+
+    # ---- diffuse / phong under the lights and/or the environment ---------------------------
     local_kinds = kinds & {"diffuse", "phong"}
     if local_kinds:
         local = kind_mask("diffuse", "phong")
-        if scene.lights:
-            lit = _lights_radiance(scene, si, d, n, objects, masks, rotation)
-            color = dr.select(local, lit, color)
-        else:
-            color = dr.select(local, 0.0, color)
+        local_objects = [o for o in objects if o.material.kind in ("diffuse", "phong")]
+        shade = None
+        light_lit = [o for o in local_objects if lit_by_lights(o.material)]
+        if scene.lights and light_lit:
+            shade = _lights_radiance(scene, si, d, n, objects, masks, rotation)
+            if len(light_lit) < len(local_objects):
+                shade = dr.select(_any([m for o, m in zip(objects, masks)
+                                        if lit_by_lights(o.material)]), shade, 0.0)
+        if lighting is not None and env_lit_pairs:
+            facing = dr.select(dr.dot(d, n) < 0, n, -n)      # two-sided, as the light model
+            env_masks = [m for _, m in env_lit_pairs]
+            albedo = _per_lane([tuple(o.material.color) for o, _ in env_lit_pairs], env_masks,
+                               mi.Color3f)
+            diffuse = _scaled(scene, lighting.diffuse(facing, albedo))
+            if len(env_lit_pairs) < len(local_objects):
+                diffuse = dr.select(_any(env_masks), diffuse, 0.0)
+            shade = diffuse if shade is None else shade + diffuse
+        color = dr.select(local, 0.0 if shade is None else shade, color)
 
     # ---- box filter: one reduction over each pixel's spp consecutive lanes -----------------
     height, width = int(view.height), int(view.width)

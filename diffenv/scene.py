@@ -19,8 +19,15 @@ Conventions
 * Shapes are Mitsuba's own (``sphere``: unit sphere; ``cube``: [-1, 1]³; ``rectangle`` and
   ``disk``: z = 0, normal +z; ``cylinder``: radius 1, z in [0, 1], open; ``mesh``: ``.obj`` or
   ``.ply``), so their uv parametrisation is Mitsuba's (conventions.md §4.4).
-* The environment is optional (``None`` is black, as is any direction it is not asked for);
-  it lights only mirrors, glass and misses; lights light only diffuse and phong materials.
+* The environment is optional (``None`` is black, as is any direction it is not asked for).
+  It lights mirrors, glass, rough mirrors and misses, and diffuse objects whose ``lit_by`` is
+  ``"environment"`` or ``"both"``; lights light phong materials and diffuse objects whose
+  ``lit_by`` is ``"lights"`` (the default, the behaviour before issue 7) or ``"both"``.
+* ``rough_mirror`` (issue 7): a GGX conductor, ``alpha`` = Mitsuba's ``roughconductor``
+  ``alpha`` (the GGX α, not the "perceptual" √α), ``color`` = its reflectance as a constant
+  Fresnel term F = color (Mitsuba's ``material = "none"`` with ``specular_reflectance =
+  color``; not Schlick's angle-dependent F). In scene files ``color`` defaults to
+  (1, 1, 1) for ``rough_mirror`` (a white conductor, like ``mirror``).
 """
 
 from __future__ import annotations
@@ -36,9 +43,15 @@ import mitsuba as mi
 from .errors import SceneError
 
 __all__ = ["Camera", "Material", "Light", "SceneObject", "Reference", "Scene",
-           "load_scene", "scene_from_dict", "MATERIALS", "SHAPES", "LIGHTS", "ENVIRONMENTS"]
+           "load_scene", "scene_from_dict", "MATERIALS", "SHAPES", "LIGHTS", "ENVIRONMENTS",
+           "LIT_BY", "ALPHA_RANGE", "lit_by_environment", "lit_by_lights"]
 
-MATERIALS = ("mirror", "glass", "diffuse", "phong")
+MATERIALS = ("mirror", "glass", "diffuse", "phong", "rough_mirror")
+#: How a diffuse object is lit (``Material.lit_by``).
+LIT_BY = ("lights", "environment", "both")
+#: Range of ``rough_mirror`` α: above 0 (use ``mirror`` for α = 0) and at most 1 (GGX α > 1
+#: is rougher than any real surface and beyond the prefiltered chain, see render.py).
+ALPHA_RANGE = (0.0, 1.0)
 SHAPES = ("sphere", "cube", "rectangle", "disk", "cylinder", "mesh")
 LIGHTS = ("point", "directional")
 ENVIRONMENTS = ("cube", "latlong", "sphere", "cylinder")
@@ -88,14 +101,35 @@ class Camera:
 
 @dataclass
 class Material:
-    """Surface model: ``mirror``, ``glass`` (``ior``), ``diffuse`` (``color``) or ``phong``
-    (``color``, ``specular``, ``exponent``); colours are linear RGB."""
+    """Surface model: ``mirror``, ``glass`` (``ior``), ``diffuse`` (``color``, ``lit_by``),
+    ``phong`` (``color``, ``specular``, ``exponent``) or ``rough_mirror`` (``alpha``,
+    ``color``); colours are linear RGB.
+
+    ``lit_by`` (diffuse only): ``"lights"`` (the scene's lights, local model), ``"environment"``
+    (the environment's order-2 SH irradiance) or ``"both"`` (their sum). ``alpha``
+    (rough_mirror only): GGX roughness in (0, 1]; ``color`` is then the conductor's constant
+    Fresnel reflectance (module docstring). Note the dataclass default ``color`` (0.8) is the
+    diffuse albedo default; scene files give a rough_mirror (1, 1, 1) unless told otherwise.
+    """
 
     kind: str
     ior: float = 1.5
     color: tuple = (0.8, 0.8, 0.8)
     specular: tuple = (0.0, 0.0, 0.0)
     exponent: float = 32.0
+    alpha: float = 0.1
+    lit_by: str = "lights"
+
+
+def lit_by_environment(material: Material) -> bool:
+    """Whether the environment lights a diffuse/phong ``material`` (only diffuse can be)."""
+    return material.kind == "diffuse" and material.lit_by in ("environment", "both")
+
+
+def lit_by_lights(material: Material) -> bool:
+    """Whether the scene's lights light a diffuse/phong ``material`` (phong always is)."""
+    return material.kind == "phong" or (material.kind == "diffuse"
+                                        and material.lit_by in ("lights", "both"))
 
 
 @dataclass
@@ -302,13 +336,14 @@ CAMERA_KEYS = tuple(f.name for f in fields(Camera))
 ENVIRONMENT_KEYS = ("type", "file", "pattern", "params", "resolution", "scale", "filter",
                     "faces", "cross", "colors", "to_eye")
 OBJECT_KEYS = ("shape", "material", "translate", "rotate", "scale", "file", "ior", "color",
-               "specular", "exponent", "bump")
+               "specular", "exponent", "alpha", "lit_by", "bump")
 BUMP_KEYS = ("kind", "file", "pattern", "params", "resolution", "scale", "filter")
 LIGHT_KEYS = ("type", "position", "direction", "intensity", "irradiance")
 REFERENCE_KEYS = tuple(f.name for f in fields(Reference))
 #: Material parameters each kind accepts (others in its object table are an error).
-MATERIAL_PARAMS = {"mirror": (), "glass": ("ior",), "diffuse": ("color",),
-                   "phong": ("color", "specular", "exponent")}
+MATERIAL_PARAMS = {"mirror": (), "glass": ("ior",), "diffuse": ("color", "lit_by"),
+                   "phong": ("color", "specular", "exponent"),
+                   "rough_mirror": ("alpha", "color")}
 DEFAULT_RESOLUTION = 256
 
 
@@ -336,12 +371,19 @@ def _camera(ctx: _Context, key: str, table) -> Camera:
 
 def _material(ctx: _Context, key: str, table: dict) -> Material:
     kind = ctx.choice(f"{key}.material", ctx.required(key, table, "material"), MATERIALS)
-    for name in ("ior", "color", "specular", "exponent"):
+    for name in ("ior", "color", "specular", "exponent", "alpha", "lit_by"):
         if name in table and name not in MATERIAL_PARAMS[kind]:
             allowed = ", ".join(MATERIAL_PARAMS[kind]) or "none"
             raise ctx.error(f"{key}.{name}", f"not a parameter of material {kind!r} "
                                              f"(its parameters: {allowed})")
     material = Material(kind)
+    if kind == "rough_mirror":
+        material.color = (1.0, 1.0, 1.0)     # a white conductor unless a colour is given
+    if "alpha" in table:
+        material.alpha = ctx.number(f"{key}.alpha", table["alpha"], ALPHA_RANGE[0],
+                                    exclusive=True, maximum=ALPHA_RANGE[1])
+    if "lit_by" in table:
+        material.lit_by = ctx.choice(f"{key}.lit_by", table["lit_by"], LIT_BY)
     if "ior" in table:
         material.ior = ctx.number(f"{key}.ior", table["ior"], 0, exclusive=True)
     for name in ("color", "specular"):

@@ -322,3 +322,31 @@ def test12_bad_input_raises():
         P.eval_irradiance(mi.Color3f(1), mi.Vector3f(0, 0, 1))
     with pytest.raises(TypeError, match="EnvironmentMap"):
         P.irradiance_sh(np.ones((6, 4, 4, 3)))
+
+
+@pytest.mark.parametrize("order", ["lookup_first", "prefilter_first", "through_exp"])
+def test13_gradient_independent_of_graph_order(order, np_rng):
+    """The prefilter's adjoint is right whatever else reads the same texels, and in whichever
+    order the AD graph was recorded: a plain lookup recorded *before* the prefilter (as a
+    multi-view fit does), or the texels derived from θ by exp (log parameterisation).
+    Once this gave NaN / ±1e34 / doubled gradients (the adjoint was left lazy)."""
+    data = np_rng.uniform(0.2, 1.0, (6, 4, 4, 3)).astype(np.float32)
+    d = mi.Vector3f(np_rng.normal(size=(3, 32)).astype(np.float32))
+
+    def objective(tensor):
+        texels = dr.exp(tensor) if order == "through_exp" else tensor
+        env = CubeMap(texels)
+        if order == "prefilter_first":
+            blurred = CubeMap(P.convolve_cube(env, 4, 0.3)).lookup(d)
+            plain = env.lookup(d)
+        else:
+            plain = env.lookup(d)
+            blurred = CubeMap(P.convolve_cube(env, 4, 0.3)).lookup(d)
+        return dr.sum(plain * 0.5 + blurred)
+
+    probes = [0, 7, 50, 95, 150, 287]
+    ad, fd = texel_gradients(objective, np.log(data) if order == "through_exp" else data,
+                             probes, h=1e-2)
+    # the objective is linear (or exp: smooth) in each texel; central FD with h = 1e-2 in
+    # float32 sums of 32 lookups is good to ~1e-3 relative
+    np.testing.assert_allclose(ad, fd, rtol=5e-3, atol=1e-4, err_msg=f"AD={ad}, FD={fd}")

@@ -208,6 +208,16 @@ def _flatten(color: mi.Color3f, channels: int) -> mi.Float:
     return dr.ravel(color) if channels == 3 else mi.Float(color.x)
 
 
+def _evaluated(value: mi.Float) -> mi.Float:
+    """Evaluate an adjoint/tangent made by a symbolic loop before handing it back to Dr.Jit's
+    AD traversal. Left lazy, the loop is traced into the traversal's own kernels, and when the
+    source texels also feed other AD nodes recorded earlier (a plain lookup of the same map,
+    or θ → exp(θ)) the accumulated gradient came out wrong (NaN, ±1e34 or doubled; measured
+    with Dr.Jit 1.5.0, regression test ``test_prefilter.py::test13``)."""
+    dr.eval(value)
+    return value
+
+
 class _Convolution(dr.CustomOp):
     """out_i = Σ_j w_ij·src_j / Σ_j w_ij, w_ij = lobe(r_i·l_j)·Ω_j (see :func:`convolve_cube`).
 
@@ -239,7 +249,7 @@ class _Convolution(dr.CustomOp):
         return _flatten(accumulated * self.inv_total, channels)
 
     def forward(self):
-        self.set_grad_out(self._apply(self.grad_in("source")))
+        self.set_grad_out(_evaluated(self._apply(self.grad_in("source"))))
 
     def backward(self):
         _, resolution, channels, kind, alpha, _ = self.setup
@@ -251,7 +261,7 @@ class _Convolution(dr.CustomOp):
         ones = dr.full(mi.Float, 1.0, 6 * resolution ** 2)
         accumulated, _ = _weighted_sum(self.sources, self.targets, ones, scaled, channels,
                                        kind, alpha)
-        self.set_grad_in("source", _flatten(accumulated * self.source_omega, channels))
+        self.set_grad_in("source", _evaluated(_flatten(accumulated * self.source_omega, channels)))
 
     def name(self):
         return "diffenv.convolve_cube"
