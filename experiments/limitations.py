@@ -14,7 +14,8 @@
    grazing views; the ``bumpmap`` reference is listed too (it is the same model as diffenv's).
 
 Every error is over the pixels that show the object(s) (a primary-ray mask), relative MSE and
-RMSE against the path-traced reference, diffenv rendered at 16 spp. Each limitation writes
+RMSE against the path-traced reference, diffenv rendered at 16 spp. Limitations 2, 3 and 5 use a
+checkerboard environment without a sun (:func:`checker`), 1 and 4 a room of random 8 × 8 walls. Each limitation writes
 ``DIR/<n>_<name>.csv``, ``.md`` and ``.png``.
 """
 
@@ -56,9 +57,13 @@ def measure(scene, spp: int, camera: int = 0, diffenv_scene=None) -> dict:
             "pixels": int(mask.sum())}
 
 
-def sky():
-    from diffenv.scene import load_scene
-    return load_scene(SCENES / "mirror_sphere.toml").environment
+def checker():
+    """A lat-long checkerboard (64 × 128 texels, radiance 0.05 / 1): rich enough that a missing
+    reflection or a wrong normal shows, and free of the mirror-sphere sky's 2·10⁴ sun, whose
+    Monte Carlo noise at the references' spp would otherwise dominate every error here."""
+    from diffenv.maps import LatLongMap
+    from diffenv.procedural import bake, environment
+    return bake(LatLongMap, (64, 128, 3), environment("checker", squares=6))
 
 
 def write(out_dir: Path, stem: str, rows: list[dict], x: str, title: str, groups: str | None = None,
@@ -126,7 +131,7 @@ def distant_environment(out_dir: Path, size: int, spp: int) -> list[dict]:
 
 def self_reflection(out_dir: Path, size: int, spp: int) -> list[dict]:
     from diffenv.scene import Camera, Material, Scene, SceneObject
-    env = sky()
+    env = checker()
     cam = Camera(origin=(0, 2.2, 3.2), target=(0, 0, 0.5), width=size, height=size)
     cases = {"convex (sphere)": SceneObject("sphere", Material("mirror")),
              "concave (inside of an open cylinder)": SceneObject(
@@ -139,7 +144,7 @@ def self_reflection(out_dir: Path, size: int, spp: int) -> list[dict]:
 
 def interreflection(out_dir: Path, size: int, spp: int) -> list[dict]:
     from diffenv.scene import Camera, Material, Scene, SceneObject
-    env = sky()
+    env = checker()
     cam = Camera(origin=(0, 0.5, 5), width=size, height=size)
     rows = []
     for gap in (0.05, 0.25, 0.5, 1.0, 2.0):
@@ -185,7 +190,7 @@ def moving_object(out_dir: Path, size: int, spp: int) -> list[dict]:
 def bump_vs_displacement(out_dir: Path, size: int, spp: int) -> list[dict]:
     from diffenv.scene import Camera, Material, Reference, Scene, SceneObject
     from diffenv.shading.bump import HeightMap
-    env = sky()
+    env = checker()
     u, v = np.meshgrid((np.arange(64) + 0.5) / 64, (np.arange(64) + 0.5) / 64)
     waves = (np.sin(2 * np.pi * 4 * u) * np.sin(2 * np.pi * 4 * v)).astype(np.float32)
     views = {"frontal": Camera(origin=(0, 0, 3.5), width=size, height=size),

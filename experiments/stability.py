@@ -727,14 +727,72 @@ def case_squared_norm_overflow() -> CaseResult:
 #  Optimisation (diffenv.fit, when present)
 # ------------------------------------------------------------------------------------------
 
+def _mirror_sphere_fit_scene(sky: np.ndarray):
+    from diffenv.scene import Camera, Material, Scene, SceneObject
+    return Scene([Camera(width=16, height=16)], [SceneObject("sphere", Material("mirror"))],
+                 environment=LatLongMap(sky))
+
+
+def case_fit_stiff_sun() -> CaseResult:
+    """Issue 5's stiff fit: a sun texel 1e6 × the sky, lr 5 (absurdly high), log and linear
+    radiance parameterisations: every parameter and every logged loss stays finite, and the
+    texels stay inside the radiance bounds (what keeps them so: diffenv.fit's gradient guard,
+    the log parameterisation and the clamp after each step)."""
+    from diffenv.fit import fit
+    from diffenv.render import render
+
+    sky = np.full((8, 16, 3), 0.2, np.float32)
+    sky[2, 5] = 2e5
+    target = np.array(render(_mirror_sphere_fit_scene(sky), spp=2))
+    finite, inside, notes = True, True, []
+    for parameterization in ("log", "linear"):
+        scene = _mirror_sphere_fit_scene(np.full_like(sky, 0.5))
+        result = fit(scene, [target], iterations=20, lr=5.0, spp=2, log_interval=5,
+                     parameterization=parameterization)
+        value = np.array(result.params["environment"])
+        finite &= bool(np.all(np.isfinite(value)) and np.all(np.isfinite(result.losses)))
+        # default radiance_range = (1e-6, 1e12), plus float32 rounding of exp()
+        inside &= bool(value.min() >= 0 and value.max() <= 1.0001e12)
+        notes.append(f"{parameterization}: loss {result.losses[0]:.2g} -> "
+                     f"{result.losses[-1]:.2g}")
+    return CaseResult("fit: sun 1e6 x sky, lr 5 (log and linear)", float("nan"), float("nan"),
+                      finite and inside, finite, note="; ".join(notes))
+
+
+def case_fit_long_run() -> CaseResult:
+    """float32 accumulation over many iterations: 400 Adam steps of a small, noise-free
+    lat-long fit (pixel-centre rays, lr 0.02) stay finite, and the final map is as close to the
+    truth as the best map seen along the way (within 10 %): rounding accumulated in Adam's
+    moments and in the parameters does not make the fit drift."""
+    from diffenv.fit import fit
+    from diffenv.render import render
+
+    rng = _rng()
+    truth = rng.uniform(0.2, 1.0, (4, 8, 3)).astype(np.float32)
+    target = np.array(render(_mirror_sphere_fit_scene(truth), spp=4, jitter=False))
+    scene = _mirror_sphere_fit_scene(np.full_like(truth, 0.5))
+    errors = []
+
+    def record(progress):
+        if progress.iteration % 20:
+            return                  # sample the trajectory; each read is a host sync
+        value = np.array(progress.params["environment"])
+        errors.append(float(np.sqrt(np.mean((value[1:-1] - truth[1:-1]) ** 2))))
+
+    result = fit(scene, [target], iterations=400, lr=0.02, spp=4, jitter=False,
+                 log_interval=50, parameterization="linear", callback=record)
+    value = np.array(result.params["environment"])
+    final = float(np.sqrt(np.mean((value[1:-1] - truth[1:-1]) ** 2)))   # pole rows are unseen
+    finite = bool(np.all(np.isfinite(value)) and np.all(np.isfinite(result.losses)))
+    best = min(errors) if errors else final
+    return CaseResult("fit: 400 iterations, float32 accumulation", final - best,
+                      0.1 * max(best, 1e-3) + 1e-4, finite, finite,
+                      note=f"RMS texel error {errors[0] if errors else final:.3g} -> {final:.3g}")
+
+
 def optimisation_cases() -> list[Callable[[], CaseResult]]:
-    """The stiff fits of diffenv.fit (issue 5), if that module exists and exposes them."""
-    try:
-        from diffenv import fit
-    except ImportError:
-        return []
-    cases = getattr(fit, "stability_cases", None)
-    return list(cases()) if callable(cases) else []
+    """The stiff fits of issue 5 (diffenv.fit), run through the same table."""
+    return [case_fit_stiff_sun, case_fit_long_run]
 
 
 CASES: tuple[Callable[[], CaseResult], ...] = (

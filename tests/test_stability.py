@@ -105,9 +105,8 @@ def test15_squared_norm_overflow():
     _check(stability.case_squared_norm_overflow)
 
 
-@pytest.mark.parametrize("case", stability.optimisation_cases() or [None])
+@pytest.mark.parametrize("case", stability.optimisation_cases(), ids=lambda c: c.__name__)
 def test16_optimisation_cases(case):
-    """The stiff fits of diffenv.fit, when that module provides them (skipped otherwise)."""
-    if case is None:
-        pytest.skip("diffenv.fit provides no stability_cases() yet")
+    """The stiff fits of issue 5: a 1e6 sun at lr 5 keeps every parameter finite and bounded;
+    400 iterations accumulate no float32 drift."""
     _check(case)
