@@ -408,7 +408,10 @@ def _check_intersector(intersector, objects) -> bool:
 def _environment(scene: Scene, d: mi.Vector3f, active: mi.Bool) -> mi.Color3f:
     if scene.environment is None:
         return mi.Color3f(0.0)
-    radiance = scene.environment.lookup(d, active)
+    # Every direction reaching here is a unit vector by construction (camera rays and
+    # reflections/refractions of unit vectors about unit normals), so the lookup can skip
+    # its length-robust normalisation.
+    radiance = scene.environment.lookup(d, active, assume_unit=True)
     if scene.environment_scale != 1.0:
         radiance = radiance * float(scene.environment_scale)
     return radiance

@@ -21,7 +21,7 @@ class DirectionProbe:
     """An environment whose radiance *is* the unit direction looked up (not a map): the image
     then shows the direction each pixel's environment lookup used."""
 
-    def lookup(self, d, active=True):
+    def lookup(self, d, active=True, assume_unit=False):
         return dr.select(mi.Bool(active), mi.Color3f(dr.normalize(d)), 0)
 
 

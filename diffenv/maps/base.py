@@ -126,13 +126,26 @@ class EnvironmentMap:
 
     # ---- lookup -----------------------------------------------------------------------
 
-    def lookup(self, d: mi.Vector3f, active: mi.Bool | bool = True) -> mi.Color3f:
+    def lookup(self, d: mi.Vector3f, active: mi.Bool | bool = True, *,
+               assume_unit: bool = False) -> mi.Color3f:
         """Radiance from world direction(s) ``d`` (any length; one lane per direction).
 
         Zero-length, NaN and infinite directions, and inactive lanes, return black (0) and
         propagate no gradient (and no NaN) to the texels or to ``d``.
+
+        ``assume_unit=True`` is for callers whose directions are unit vectors by construction
+        (camera rays, reflections and refractions of unit vectors, as in the renderer): it
+        skips the overflow- and denormal-safe normalisation of
+        :func:`~diffenv.maps._sampling.unit_direction` (about 90 of a lat-long lookup's 270 IR
+        operations); non-finite and zero directions still return black.
         """
-        unit, valid = _sampling.unit_direction(d)
+        if assume_unit:
+            unit = mi.Vector3f(d)
+            norm2 = dr.squared_norm(unit)
+            valid = dr.isfinite(norm2) & (norm2 > 0)
+            unit = dr.select(valid, unit, mi.Vector3f(0, 0, 1))
+        else:
+            unit, valid = _sampling.unit_direction(d)
         if self._to_world is not None:
             unit = apply_rotation(self._to_world.T, unit)     # world → map frame
         active = mi.Bool(active) & valid

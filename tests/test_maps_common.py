@@ -1,0 +1,32 @@
+"""Behaviour shared by every environment map through the base class (diffenv/maps/base.py)."""
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from diffenv.maps import CubeMap, CylinderMap, LatLongMap, SphereMap
+
+MAPS = {
+    "cube": lambda rng: CubeMap(rng.random((6, 8, 8, 3), dtype=np.float32)),
+    "latlong": lambda rng: LatLongMap(rng.random((8, 16, 3), dtype=np.float32)),
+    "cylinder": lambda rng: CylinderMap(rng.random((8, 16, 3), dtype=np.float32)),
+    "sphere": lambda rng: SphereMap(rng.random((16, 16, 3), dtype=np.float32)),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(MAPS))
+def test01_assume_unit_is_the_same_lookup(kind, np_rng):
+    """lookup(d, assume_unit=True) (the renderer's fast path) equals the length-robust lookup
+    for unit directions, and still returns black for zero, NaN and infinite ones."""
+    env = MAPS[kind](np_rng)
+    d = np_rng.normal(size=(3, 500)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=0)
+    d = np.concatenate([d, np.array([[0, np.nan, np.inf], [0, 0, 0], [0, 1, 0]], np.float32)],
+                       axis=1)
+    fast = np.array(env.lookup(mi.Vector3f(d), assume_unit=True))
+    robust = np.array(env.lookup(mi.Vector3f(d)))
+    # the robust path divides by the largest component before normalising: the unit vectors
+    # it then uses differ by a few ulp, which bilinear weights pass on at ~1e-6 of a texel
+    np.testing.assert_allclose(fast, robust, atol=2e-5)
+    assert np.all(fast[:, -3:] == 0), fast[:, -3:]
