@@ -159,6 +159,18 @@ def _check_seed(owner: str, seed) -> int:
     return seed
 
 
+def _uniform_pair(key: mi.UInt32, seed: mi.UInt32) -> tuple[mi.Float, mi.Float]:
+    """Two uniform floats in [0, 1) from one 4-round TEA encryption of (key, seed) (Zafar et
+    al. 2010, Mitsuba's ``sample_tea_32``): both 32-bit halves of the cipher output are used,
+    half the cost of two ``sample_tea_float32`` calls. Each half keeps its top 23 bits as the
+    mantissa of a float in [1, 2) (as ``sample_tea_float32`` does), minus 1."""
+    first, second = mi.sample_tea_32(key, seed)
+
+    def unit(bits):
+        return dr.reinterpret_array(mi.Float, (bits >> 9) | 0x3F800000) - 1.0
+    return unit(first), unit(second)
+
+
 def sample_offsets(pixel: mi.UInt32, sample: mi.UInt32, spp: int, seed: int,
                    jitter: bool = True) -> tuple[mi.Float, mi.Float]:
     """Sub-pixel offsets in [0, 1)² of sample ``sample`` (< spp) of pixel ``pixel``.
@@ -166,23 +178,19 @@ def sample_offsets(pixel: mi.UInt32, sample: mi.UInt32, spp: int, seed: int,
     Stratified: a jittered k×k grid when spp = k², else the R2 sequence with a per-pixel random
     shift (module docstring). ``seed`` is an opaque kernel input.
     """
-    seed_x = dr.opaque(mi.UInt32, 2 * seed)
-    seed_y = dr.opaque(mi.UInt32, 2 * seed + 1)
+    seed_value = dr.opaque(mi.UInt32, seed)
     root = math.isqrt(spp)
     if root * root == spp:
         row = sample // root
         col = sample - row * root
         if jitter:
-            lane = pixel * spp + sample
-            u = mi.sample_tea_float32(lane, seed_x)
-            v = mi.sample_tea_float32(lane, seed_y)
+            u, v = _uniform_pair(pixel * spp + sample, seed_value)
         else:
             u = v = mi.Float(0.5)
         return (mi.Float(col) + u) * (1.0 / root), (mi.Float(row) + v) * (1.0 / root)
     index = mi.Float(sample)
     if jitter:
-        shift_x = mi.sample_tea_float32(pixel, seed_x)
-        shift_y = mi.sample_tea_float32(pixel, seed_y)
+        shift_x, shift_y = _uniform_pair(pixel, seed_value)
     else:
         shift_x = shift_y = mi.Float(0.0)
     x = 0.5 + index * R2_ALPHA[0] + shift_x
