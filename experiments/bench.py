@@ -58,7 +58,7 @@ scene = load_scene(sys.argv[1])
 for camera in scene.cameras:
     camera.width = camera.height = int(sys.argv[2])
 start = time.perf_counter()
-image = render(scene)
+image = render(scene, spp=int(sys.argv[3]))
 dr.eval(image); dr.sync_thread()
 print(time.perf_counter() - start)
 """
@@ -80,12 +80,14 @@ def _timed(fn) -> float:
     return time.perf_counter() - start
 
 
-def cold_first_call(name: str, size: int) -> float:
-    """Seconds of the first render in a fresh process with an empty on-disk kernel cache."""
+def cold_first_call(name: str, size: int, spp: int = 1) -> float:
+    """Seconds of the first render in a fresh process with an empty on-disk kernel cache
+    (Dr.Jit 1.5 has no switch for its ``~/.drjit`` cache, so ``HOME`` is an empty folder):
+    tracing, kernel compilation and the run."""
     with tempfile.TemporaryDirectory() as home:
         env = dict(os.environ, HOME=home)
         result = subprocess.run([sys.executable, "-c", _COLD,
-                                 str(ROOT / "scenes" / f"{name}.toml"), str(size)],
+                                 str(ROOT / "scenes" / f"{name}.toml"), str(size), str(spp)],
                                 capture_output=True, text=True, env=env, timeout=600,
                                 check=True)
     return float(result.stdout.strip().splitlines()[-1])
@@ -182,8 +184,8 @@ def markdown(args, rows, lookups, target) -> str:
         "# Performance budget (issue 6)", "",
         f"Command: `python -m experiments.bench --repeats {args.repeats} --sizes "
         f"{' '.join(map(str, args.sizes))}`  ",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores (shared with other jobs while "
-        f"this ran: numbers are noisy), variant `{mi.variant()}`, drjit {dr.__version__}, "
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores (a shared virtual machine: "
+        f"repeated runs vary by up to ~30 %), variant `{mi.variant()}`, drjit {dr.__version__}, "
         f"mitsuba {mi.__version__}. Warm = median of {args.repeats}; first call = a fresh "
         "process with an empty on-disk kernel cache (`HOME` set to an empty folder), "
         "tracing + compilation + run.", "",

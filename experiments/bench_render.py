@@ -1,10 +1,10 @@
 """Render times of every seed scene at 256² and 512², spp 1 and 16 (issue 3's closing note).
 
-For each (scene, size, spp): the *first call* (tracing, kernel compilation and the run, after
-Dr.Jit's in-memory kernel cache is flushed; the table says whether the shading kernel came from
-Dr.Jit's on-disk cache instead of a fresh compilation) and the *warm* time (median of >= 3
-further calls that hit the in-memory kernel cache). Every timed call ends in ``dr.eval`` + ``dr.sync_thread`` so
-the time covers the whole render. Writes experiments/results/bench_render.md atomically.
+For each (scene, size, spp): the *first call* — tracing, kernel compilation and the run — in a
+fresh process with an empty on-disk kernel cache (:func:`experiments.bench.cold_first_call`),
+and the *warm* time (median of >= 3 calls in this process after one untimed call). Every timed
+call ends in ``dr.eval`` + ``dr.sync_thread`` so the time covers the whole render. Writes
+experiments/results/bench_render.md atomically.
 
 Run: ``python -m experiments.bench_render [--repeats 3] [--backend llvm|cuda]``.
 """
@@ -12,6 +12,7 @@ Run: ``python -m experiments.bench_render [--repeats 3] [--backend llvm|cuda]``.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 from pathlib import Path
@@ -23,6 +24,7 @@ import mitsuba as mi   # noqa: F401  (variant set by diffenv)
 from diffenv.io import atomic_write
 from diffenv.render import render
 from diffenv.scene import load_scene
+from experiments.bench import cold_first_call
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = ("room_cube", "mirror_sphere", "glass_sphere", "bump_quad", "orange", "sphere_map")
@@ -47,29 +49,26 @@ def run(repeats: int = 3) -> list[dict]:
             for camera in scene.cameras:
                 camera.width = camera.height = size
             for spp in SPPS:
-                # A new kernel for this (size, spp) — sizes are literals in the kernel — so
-                # clearing the in-memory cache makes the first call pay tracing + compilation
-                # (the on-disk cache may still serve it: flagged in the table).
-                dr.flush_kernel_cache()
-                with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
-                    first = _timed(scene, spp)
-                    history = dr.kernel_history([dr.KernelType.JIT])
-                disk = any(k.get("cache_disk", False) for k in history)
+                first = cold_first_call(name, size, spp)
+                _timed(scene, spp)                       # untimed: fills the kernel cache
                 warm = statistics.median(_timed(scene, spp) for _ in range(repeats))
                 rows.append({"scene": name, "size": size, "spp": spp, "first": first,
-                             "warm": warm, "disk": disk})
+                             "warm": warm})
                 print(f"{name:14s} {size}² spp {spp:2d}: first {first:7.3f} s, "
                       f"warm {warm:7.3f} s", flush=True)
     return rows
 
 
 def write_table(rows: list[dict], repeats: int) -> None:
-    lines = [f"# Render times ({mi.variant()}, warm = median of {repeats} after the first "
-             f"call; first = incl. tracing and kernel compilation, in-memory cache flushed)",
-             "", "| scene | size | spp | first call (s) | warm (s) | kernel from disk cache |",
-             "|---|---|---|---|---|---|"]
+    lines = ["# Render times of the seed scenes", "",
+             f"Command: `python -m experiments.bench_render --repeats {repeats}`  ",
+             f"Variant `{mi.variant()}`, drjit {dr.__version__}, mitsuba {mi.__version__}, "
+             f"{os.cpu_count()} CPU cores. First call: a fresh process with an empty on-disk "
+             f"kernel cache (tracing + compilation + run). Warm: median of {repeats} calls "
+             f"after one untimed call.", "",
+             "| scene | size | spp | first call (s) | warm (s) |", "|---|---|---:|---:|---:|"]
     lines += [f"| {r['scene']} | {r['size']}² | {r['spp']} | {r['first']:.3f} | "
-              f"{r['warm']:.3f} | {'yes' if r['disk'] else 'no'} |" for r in rows]
+              f"{r['warm']:.4f} |" for r in rows]
     RESULT.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(RESULT) as stream:
         stream.write("\n".join(lines) + "\n")
