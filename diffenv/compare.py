@@ -42,6 +42,8 @@ __all__ = ["compare", "CompareResult", "Measurement", "error_metrics", "equal_er
            "main_compare", "add_subparser", "METRICS"]
 
 METRICS = ("relmse", "rmse")
+#: Mitsuba's pixel sampler for the error-against-time curve (stratified for any spp).
+MITSUBA_SAMPLER = "multijitter"
 
 #: ε of the relative MSE (Rousselle, Knaus & Zwicker 2011): keeps dark pixels from dominating.
 RELMSE_EPSILON = 0.01
@@ -242,7 +244,10 @@ def compare(scene, out_dir=None, diffenv_spp=(1, 4, 16), mitsuba_spp=None,
             scene.environment = original
 
     # ---- Mitsuba ------------------------------------------------------------------------
-    scenes = ref_module.build_scenes(scene, cam.sensor_dict(1))
+    # The curve samples pixels stratified (Mitsuba's multijitter, Kensler 2013), as diffenv
+    # does: with the independent sampler the comparison would credit diffenv's stratification
+    # to environment mapping. The reference itself is unbiased either way.
+    scenes = ref_module.build_scenes(scene, cam.sensor_dict(1, sampler=MITSUBA_SAMPLER))
     mitsuba_seed = seed + 1_000_003          # never a seed of the reference's passes
     for spp in mitsuba_spp:
         first, warm, image = _timed(
@@ -273,7 +278,9 @@ CSV_FIELDS = ("renderer", "variant", "spp", "first_s", "time_s", "rmse", "relmse
 def markdown_table(result: CompareResult) -> str:
     """The measurements and speed-ups as a markdown table (one string)."""
     lines = [f"Scene `{result.scene}` at {result.resolution[0]}×{result.resolution[1]}, "
-             f"reference {result.reference_spp} spp (Mitsuba `path`), {result.device}.", "",
+             f"reference {result.reference_spp} spp (Mitsuba `path`), {result.device}; "
+             f"Mitsuba's curve uses its `{MITSUBA_SAMPLER}` sampler (stratified, as diffenv's "
+             f"pixel samples).", "",
              "| renderer | spp | first call (s) | warm median (s) | RMSE | relMSE | PSNR (dB) |",
              "|---|---:|---:|---:|---:|---:|---:|"]
     for m in result.measurements:

@@ -84,8 +84,13 @@ class Camera:
                                               target=list(map(float, self.target)),
                                               up=list(map(float, self.up)))
 
-    def sensor_dict(self, spp: int = 1) -> dict:
-        """The Mitsuba ``perspective`` sensor of this camera (box filter, RGB ``hdrfilm``)."""
+    def sensor_dict(self, spp: int = 1, sampler: str = "independent") -> dict:
+        """The Mitsuba ``perspective`` sensor of this camera (box filter, RGB ``hdrfilm``).
+
+        ``sampler`` is the Mitsuba sampler plugin: ``"independent"`` (references) or
+        ``"multijitter"`` (stratified for any spp, like diffenv's own pixel samples: what an
+        equal-spp comparison of the two renderers should use).
+        """
         return {
             "type": "perspective",
             "fov": float(self.fov),
@@ -93,7 +98,7 @@ class Camera:
             "near_clip": NEAR_CLIP,
             "far_clip": FAR_CLIP,
             "to_world": self.to_world(),
-            "sampler": {"type": "independent", "sample_count": int(spp)},
+            "sampler": {"type": sampler, "sample_count": int(spp)},
             "film": {"type": "hdrfilm", "width": int(self.width), "height": int(self.height),
                      "pixel_format": "rgb", "rfilter": {"type": "box"}},
         }
