@@ -82,6 +82,18 @@ class CompareResult:
         return min(plain, key=lambda s: s["diffenv_error"]) if plain else None
 
 
+def _sampler_counts(counts) -> tuple:
+    """The spp Mitsuba's curve sampler really takes for each requested count (multijitter
+    rounds some up, e.g. 32 → 35 and 128 → 132), so each point is labelled, timed and scored
+    at the spp it used."""
+    probe = mi.load_dict({"type": MITSUBA_SAMPLER, "sample_count": 1})
+    effective = []
+    for count in counts:
+        probe.set_sample_count(int(count))
+        effective.append(int(probe.sample_count()))
+    return tuple(sorted(set(effective)))
+
+
 # ------------------------------------------------------------------------------------------
 #  Metrics and timing
 # ------------------------------------------------------------------------------------------
@@ -207,7 +219,7 @@ def compare(scene, out_dir=None, diffenv_spp=(1, 4, 16), mitsuba_spp=None,
     diffenv_spp = _check_spp_list("diffenv_spp", diffenv_spp)
     if mitsuba_spp is None:
         mitsuba_spp = tuple(2 ** k for k in range(int(math.log2(max(mitsuba_budget, 1))) + 1))
-    mitsuba_spp = _check_spp_list("mitsuba_spp", mitsuba_spp)
+    mitsuba_spp = _sampler_counts(_check_spp_list("mitsuba_spp", mitsuba_spp))
     if reference_spp is None:
         reference_spp = max(int(scene.reference.spp), 4 * max(mitsuba_spp))
     cam = scene.camera(camera)

@@ -50,3 +50,16 @@ def test03_compare_writes_outputs(tmp_path, monkeypatch):
                  "reference.exr", "error_mitsuba_spp1.exr"):
         assert (tmp_path / "out" / name).is_file(), f"{name} not written"
     assert "Equal-error speed-up" in (tmp_path / "out" / "table.md").read_text()
+
+
+def test04_curve_counts_are_what_the_sampler_takes():
+    """Every spp of Mitsuba's curve is a count its (multijitter) sampler takes as is, so a point
+    is never labelled 32 spp while Mitsuba silently renders 35."""
+    import mitsuba as mi
+    from diffenv.compare import MITSUBA_SAMPLER, _sampler_counts
+    counts = _sampler_counts([1, 2, 4, 8, 16, 32, 64, 128, 256])
+    probe = mi.load_dict({"type": MITSUBA_SAMPLER, "sample_count": 1})
+    for count in counts:
+        probe.set_sample_count(count)
+        assert probe.sample_count() == count, (count, probe.sample_count())
+    assert counts[0] == 1 and counts[-1] == 256 and len(counts) == 9, counts
