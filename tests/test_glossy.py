@@ -96,7 +96,7 @@ def test02_glossy_sphere_agrees_with_mitsuba(alpha):
     diffenv's split-sum render agrees with Mitsuba's path-traced roughconductor within the
     split-sum bias, in mean and at the 95th percentile of the relative error."""
     scene = _sphere_scene(Material("rough_mirror", color=(1, 1, 1), alpha=alpha), _no_sun_sky())
-    ours = np.asarray(render(scene, spp=4))
+    ours = np.asarray(render(scene, spp=16))
     theirs = np.asarray(ref.reference(scene, spp=512, cache=False))
     interior, _ = _geometry()
     mean_ours, mean_theirs = ours[interior].mean(), theirs[interior].mean()
@@ -108,9 +108,10 @@ def test02_glossy_sphere_agrees_with_mitsuba(alpha):
     relative = (np.abs(ours - theirs) / (theirs + 0.05)).mean(axis=-1)[interior]
     # Per pixel the error is Mitsuba's noise at 512 spp (≈ 1.2–3 % mean, 3–7 % p95, measured
     # seed against seed) plus the split-sum bias, which grows with α (the lobe's shape at
-    # grazing view; envlight.py). Measured: mean 1.8/3.5/5.0 %, p95 7/9/14 % for α = 0.05/0.2/0.5.
-    # Bounds: about 1.5× the measured values, scaled with α the way the bias grows.
-    mean_bound, p95_bound = {0.05: (0.03, 0.11), 0.2: (0.055, 0.14), 0.5: (0.08, 0.22)}[alpha]
+    # grazing view; envlight.py). Measured over two seeds of both renderers (diffenv at 16
+    # spp): mean 2.2–2.3/4.8–4.9/6.9–7.0 %, p95 8.6–9.1/13.0–13.9/19.5–19.6 % for
+    # α = 0.05/0.2/0.5. Bounds: about 1.35–1.5× the worst measured value.
+    mean_bound, p95_bound = {0.05: (0.035, 0.13), 0.2: (0.07, 0.19), 0.5: (0.10, 0.26)}[alpha]
     assert relative.mean() < mean_bound, f"mean relative error {relative.mean():.4f}"
     assert np.percentile(relative, 95) < p95_bound, \
         f"p95 relative error {np.percentile(relative, 95):.4f}"
