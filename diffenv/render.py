@@ -18,7 +18,8 @@ Conventions
   is jittered inside cell (s mod k, s div k) of a k×k grid (stratified sampling); otherwise the
   additive recurrence R2 (Roberts 2018, the 2-D golden-ratio sequence, α = (1/g, 1/g²),
   g³ = g + 1) with a random Cranley–Patterson shift per pixel. Random numbers are TEA hashes of
-  (lane, seed) (``mi.sample_tea_float32``), so a render is deterministic for a seed and the
+  (lane, seed) (``mi.sample_tea_32``: one encryption gives both coordinates), so a render is
+  deterministic for a seed and the
   seed is an opaque kernel input (changing it does not recompile). ``jitter=False`` puts each
   sample at the centre of its stratum (spp = 1: the pixel centre).
 * Shading normal: ``si.sh_frame.n``, or ``obj.bump.normal(si)`` for an object with a bump map.
@@ -625,10 +626,8 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
     closed_form = _check_intersector(intersector, objects)
 
     # ---- prefiltered environment lighting (built only for what the scene uses) -------------
-    # Built before anything else reads the environment: the prefilter's custom op
-    # (maps/prefilter.py) returns wrong texel gradients when the same texels already feed an
-    # AD expression recorded before the op (measured; reported to its owner), so the op must be
-    # the first use of the data in the graph.
+    # (Its gradients no longer depend on the order in which the AD graph reads the texels:
+    # maps/prefilter.py evaluates its adjoint, tests/test_prefilter.py::test13.)
     lighting = None
     rough_alphas = [o.material.alpha for o in objects if o.material.kind == "rough_mirror"]
     env_lit = any(lit_by_environment(o.material) for o in objects)

@@ -70,6 +70,7 @@ def write(out_dir: Path, stem: str, rows: list[dict], x: str, title: str, groups
           logx: bool = True) -> None:
     """CSV + markdown table + log-log plot of relMSE against column ``x``."""
     import matplotlib
+    import matplotlib.ticker
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from diffenv.io import atomic_path, atomic_write
@@ -92,6 +93,8 @@ def write(out_dir: Path, stem: str, rows: list[dict], x: str, title: str, groups
         ax.plot([r[x] for r in sel], [r["relmse"] for r in sel], "o-", label=label)
     if logx:
         ax.set_xscale("log")
+        # label the decades only: minor-tick labels of a short log axis overlap
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_yscale("log")
     ax.set_xlabel(x)
     ax.set_ylabel("relative MSE on the object's pixels")
