@@ -1,118 +1,284 @@
 """Prefiltered environment lighting against Mitsuba's path tracer (issue 7).
 
-    python -m experiments.prefiltered [--size 64] [--budget 256] [--reference-spp 1024]
-        [--fit-iterations 60] [--no-fit] [-o experiments/results]
+    python -m experiments.prefiltered [--size 128] [--mitsuba-spp 1 4 16 64 256]
+        [--reference-spp 1024] [--sun-radiances 0 20] [--fit-views 1 3 6]
+        [--fit-iterations 200] [--no-compare] [--no-fit] [-o experiments/results]
 
-1. Comparison (``prefiltered.md``, ``prefiltered.png``): :func:`diffenv.compare.compare` on the
-   glossy seed spheres (scenes/glossy_sphere_a005/_a02/_a05.toml, GGX α = 0.05, 0.2, 0.5) and the
-   sky-lit orange (scenes/orange_sky.toml), at ``--size``² pixels. diffenv's error is its *bias*
-   (split-sum for the spheres, order-2 SH truncation for the orange: more spp only removes
-   pixel aliasing); Mitsuba's error falls with spp. Reported per scene: diffenv's relative MSE
-   at 16 spp, Mitsuba's at every spp, the equal-error speed-up (Mitsuba's time to reach
-   diffenv's error over diffenv's warm time: the prefiltered maps are cached after the first
-   call, whose time — prefilter included — is listed too, with the speed-up it would give),
-   and the spp at which Mitsuba becomes *better* than diffenv. **Visibility criterion:** the
-   split-sum bias is called visible at a roughness when diffenv's relMSE exceeds Mitsuba's
-   relMSE at 64 spp (a 64-spp path-traced image is a usual "clean preview").
-2. Fit (``prefiltered_fit.md``, ``prefiltered_fit.png``): recover a 6×N² cube map
-   (:func:`diffenv.fit.fit`, log radiance, constant start) from Mitsuba renders of a mirror
-   sphere and of the α = 0.2 glossy sphere (3 views, the same smooth sky), error (PSNR over the
-   texels the views see, :func:`diffenv.fit.texel_coverage`) against wall time, side by side.
+1. Comparison (``prefiltered.md``, ``prefiltered.png``, ``prefiltered.json``):
+   :func:`diffenv.compare.compare` on the glossy seed spheres (scenes/glossy_sphere_a005/_a02/
+   _a05.toml, GGX α = 0.05, 0.2, 0.5, the sky baked into a 6×64² cube map) and the sky-lit
+   orange (scenes/orange_sky.toml, order-2 SH irradiance), at ``--size``² pixels, under
+   several environments: the seed sky as the files give it (a 2° sun of 2·10⁴, ~2·10⁴ × the
+   sky) and the same sky with ``sun_radiance`` replaced by each of ``--sun-radiances``
+   (default 0: no sun and no glow, see :class:`diffenv.procedural.Sky`; and 20). The scene
+   files are not changed: the variants are parsed from the same TOML text with that one
+   parameter overridden (:func:`scene_variant`), so map type, resolution and everything else
+   stay the same. diffenv renders at 16 and 64 spp; more spp only anti-alias its pixels, so
+   its 64-spp error is its *bias* (split sum and quadrature for the spheres, SH truncation
+   for the orange); Mitsuba's error falls with spp. Reported per scene and environment:
+   diffenv's relMSE, Mitsuba's at each spp, an estimate of the reference's own noise in every
+   number, the share of diffenv's bias at the sphere's rim, the equal-error speed-up
+   (Mitsuba's time to reach diffenv's error over diffenv's time), warm and on the first call,
+   and the equal-error spp N*.
 
-All outputs are written atomically.
+   *First call* = the first render of a newly loaded environment with Dr.Jit's kernels
+   already compiled: it builds the prefiltered lighting (GGX level or SH projection) and
+   renders (only diffenv's first spp pays the prefilter, the lighting being cached after
+   it; the other spp's first call is counted as that prefilter time plus its warm render).
+   Before each :func:`compare` an untimed render of a *copy* of the environment (a new
+   tensor, so the lighting cache misses) compiles the kernels (:func:`compile_kernels`);
+   without it the first scene of the run would carry every compilation and the second
+   environment none.
+
+   **When the bias becomes visible (the rule).** N* is the spp at which Mitsuba's relMSE
+   equals diffenv's bias (its 64-spp relMSE; log–log interpolation of Mitsuba's error against spp,
+   :func:`diffenv.compare.equal_error_speedup` applied to (spp, error)). A path-traced image
+   of more than N* spp is closer to the truth than the prefiltered one, so from there on
+   diffenv's difference from a converged render is a visible systematic error rather than
+   being hidden under the path tracer's noise. The bias is called visible at a roughness when
+   N* < ``VISIBLE_SPP`` = 64 (a 64-spp path-traced image is a usual "clean preview").
+2. Fit (``prefiltered_fit.md``, ``prefiltered_fit.png``, ``prefiltered_fit.json``): recover
+   a 6×N² cube map (:func:`diffenv.fit.fit`, log radiance, constant start 0.5, spp 1,
+   decorrelated gradients) from renders of a mirror sphere and of the α = 0.2 glossy sphere
+   — by Mitsuba's path tracer, and by diffenv itself as the control (no model mismatch) —
+   each from K = ``--fit-views`` views (the first K of experiments/fit_envmap.py's
+   ``CAMERA_ORIGINS``: ±z, ±x, ±y at distance 4). The truth is a smooth sky (a 20× sun of 8°,
+   :func:`truth_cube`). Error: PSNR over the texels the K views of a *mirror* sphere see
+   (:func:`diffenv.fit.texel_coverage`, the same set for both objects; peak = the truth's
+   max there) against wall time (the PSNR's own time excluded,
+   experiments/fit_envmap.py's ``ErrorTracker``). Multi-view glossy fits became possible
+   when the prefilter's adjoint was fixed (diffenv/maps/prefilter.py ``_evaluated``,
+   tests/test_prefilter.py::test13).
+
+Every output is written atomically (diffenv.io).
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import os
-import time
+import sys
+import tomllib
+from dataclasses import asdict
 from pathlib import Path
 
 import diffenv  # noqa: F401  (sets the variant)
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 
 from diffenv import procedural
-from diffenv.compare import compare
+from diffenv.compare import RELMSE_EPSILON, compare, equal_error_speedup
 from diffenv.fit import fit, texel_coverage
-from diffenv.io import atomic_path, atomic_write
+from diffenv.io import atomic_path, atomic_write, write_json_atomic
 from diffenv.maps import CubeMap
 from diffenv.reference import reference
-from diffenv.scene import Camera, Material, Scene, SceneObject, load_scene
+from diffenv.render import clear_lighting_cache, render
+from diffenv.scene import Camera, Material, Scene, SceneObject, load_scene, scene_from_dict
+from experiments.fit_envmap import CAMERA_ORIGINS, ErrorTracker
 
 ROOT = Path(__file__).resolve().parent.parent
+SCENE_DIR = ROOT / "scenes"
 RESULTS = Path(__file__).resolve().parent / "results"
+#: (scene file stem, GGX α or None for the SH-lit diffuse orange).
 SCENES = (("glossy_sphere_a005", 0.05), ("glossy_sphere_a02", 0.2), ("glossy_sphere_a05", 0.5),
           ("orange_sky", None))
-#: Mitsuba spp at which "the bias is visible" is judged (module docstring).
+#: Mitsuba spp under which an equal-error spp N* makes the bias "visible" (module docstring).
 VISIBLE_SPP = 64
-#: One view: diffenv.fit sums the views' losses before one backward pass, and the prefilter's
-#: custom op (maps/prefilter.py) returns wrong texel gradients when the texels already feed an
-#: AD expression recorded before it (a second view's prefilter after the first view's lookups;
-#: reported). With one view the prefilter is the first use of the texels.
-FIT_ORIGINS = ((0, 0, 4),)
+#: diffenv's spp: 16 (the headline point) and 64 (its error there is the bias: the 16-spp
+#: number still holds pixel-sampling noise where the orange's bump detail is sub-pixel).
+DIFFENV_SPP = (16, 64)
+#: The sphere's rim: pixels beyond this fraction of the projected radius (view angles beyond
+#: ≈ asin(0.8) = 53°), the silhouette and the background (where diffenv's error is ~0).
+RIM_FRACTION = 0.8
+#: Roughness of the glossy sphere in the fit study.
+FIT_ALPHA = 0.2
 
 
 # ------------------------------------------------------------------------------------------
 #  1. Comparison
 # ------------------------------------------------------------------------------------------
 
-def run_compare(size: int, budget: int, reference_spp: int, repeats: int, out: Path) -> list:
+def scene_variant(name: str, sun_radiance: float | None) -> Scene:
+    """Seed scene ``name``; with ``sun_radiance`` given, the same file with its sky's
+    ``sun_radiance`` parameter replaced (everything else, the map type and resolution
+    included, as the file says)."""
+    path = SCENE_DIR / f"{name}.toml"
+    if sun_radiance is None:
+        return load_scene(path)
+    description = tomllib.loads(path.read_text(encoding="utf-8"))
+    environment = description["environment"]
+    if environment.get("pattern") != "sky":
+        raise ValueError(f"scene_variant(): {path} has no procedural sky to change "
+                         f"(pattern {environment.get('pattern')!r})")
+    environment.setdefault("params", {})["sun_radiance"] = float(sun_radiance)
+    # The reference cache hashes the map's texels (diffenv/reference.py, scene_digest), so
+    # the variant never reuses the seed scene's reference.
+    return scene_from_dict(description, base_dir=str(SCENE_DIR),
+                           source=f"{path} [sun_radiance = {sun_radiance:g}]")
+
+
+def compile_kernels(scene: Scene) -> None:
+    """Render once, untimed, with a copy of the environment (a new tensor, so the lighting
+    cache misses and the prefilter runs): compiles every kernel the first timed call uses."""
+    original = scene.environment
+    clone = copy.copy(original)
+    clone.data = np.asarray(original.data.numpy())     # a new, evaluated variable
+    scene.environment = clone
+    try:
+        for spp in DIFFENV_SPP:
+            np.asarray(render(scene, spp=spp, seed=12345))
+    finally:
+        scene.environment = original
+        clear_lighting_cache()
+
+
+def spp_label(crossing: dict) -> str:
+    """N* as text: '< 1' (Mitsuba's 1 spp already wins), '≈ N', '≈ N (extrap.)' or, when
+    Mitsuba's last points stopped improving, '> N (flat)' with N its largest spp."""
+    if crossing["kind"] == "at_most":
+        return "< 1"
+    if crossing["kind"] == "at_least":
+        return f"> {crossing['mitsuba_time']:.3g} (flat)"
+    suffix = " (extrap.)" if crossing["kind"] == "extrapolated" else ""
+    return f"≈ {crossing['mitsuba_time']:.3g}{suffix}"
+
+
+def rim_share(scene: Scene, image: np.ndarray, truth: np.ndarray) -> float:
+    """Share of the relMSE of ``image`` in the pixels at or beyond ``RIM_FRACTION`` of the
+    projected radius of the unit sphere at the origin (pinhole camera, horizontal fov)."""
+    cam = scene.camera(0)
+    distance = float(np.linalg.norm(np.subtract(cam.origin, cam.target)))
+    radius = (math.tan(math.asin(1.0 / distance)) / math.tan(math.radians(cam.fov) / 2)
+              * cam.width / 2)
+    y, x = np.mgrid[:cam.height, :cam.width]
+    r = np.hypot(x + 0.5 - cam.width / 2, y + 0.5 - cam.height / 2)
+    error = ((image - truth) ** 2 / (truth ** 2 + RELMSE_EPSILON)).mean(axis=-1)
+    return float(error[r >= RIM_FRACTION * radius].sum() / error.sum())
+
+
+def run_compare(environments: list, size: int, mitsuba_spp: tuple, reference_spp: int,
+                repeats: int) -> list[dict]:
+    """One row per (environment, scene); ``environments`` = [(label, sun_radiance | None)]."""
     rows = []
-    for name, alpha in SCENES:
-        scene = load_scene(ROOT / "scenes" / f"{name}.toml")
-        for cam in scene.cameras:
-            cam.width = cam.height = size
-        result = compare(scene, out_dir=None, diffenv_spp=(16,), mitsuba_budget=budget,
-                         reference_spp=reference_spp, repeats=repeats, name=name)
-        ours = next(m for m in result.measurements if m.renderer == "diffenv")
-        curve = sorted((m for m in result.measurements if m.renderer == "mitsuba"),
-                       key=lambda m: m.spp)
-        speed = result.speedups[0]
-        first_speedup = speed["mitsuba_time"] / ours.first_s
-        at_visible = next((m for m in curve if m.spp == VISIBLE_SPP), curve[-1])
-        better = next((m.spp for m in curve if m.relmse < ours.relmse), None)
-        rows.append({"scene": name, "alpha": alpha, "diffenv": ours, "curve": curve,
-                     "speedup": speed, "first_speedup": first_speedup,
-                     "visible": ours.relmse > at_visible.relmse, "mitsuba_better_at": better,
-                     "at_visible": at_visible})
+    for label, sun in environments:
+        for name, alpha in SCENES:
+            scene = scene_variant(name, sun)
+            for cam in scene.cameras:
+                cam.width = cam.height = size
+            compile_kernels(scene)
+            result = compare(scene, out_dir=None, diffenv_spp=DIFFENV_SPP,
+                             mitsuba_spp=mitsuba_spp, reference_spp=reference_spp,
+                             repeats=repeats, name=name)
+            ours = {m.spp: m for m in result.measurements if m.renderer == "diffenv"}
+            curve = sorted((m for m in result.measurements if m.renderer == "mitsuba"),
+                           key=lambda m: m.spp)
+            time_curve = [(m.time_s, m.relmse) for m in curve]
+            # Only the first diffenv point pays the prefilter (the lighting is cached after
+            # it): the others' first call is that prefilter cost plus their warm render.
+            head = ours[DIFFENV_SPP[0]]
+            prefilter_s = head.first_s - head.time_s
+            speedups = {spp: {"warm": equal_error_speedup(m.relmse, m.time_s, time_curve),
+                              "first_s": prefilter_s + m.time_s,
+                              "first": equal_error_speedup(m.relmse, prefilter_s + m.time_s,
+                                                           time_curve)}
+                        for spp, m in ours.items()}
+            # Mitsuba's error at N spp is σ²(1/N + 1/N_ref) (its noise plus the reference's),
+            # so the reference adds σ²/N_ref = e(N)·N/(N + N_ref) to *every* error, diffenv's
+            # included: estimated from Mitsuba's largest spp.
+            top = curve[-1]
+            reference_noise = top.relmse * top.spp / (top.spp + reference_spp)
+            bias = ours[max(DIFFENV_SPP)]
+            crossing = equal_error_speedup(bias.relmse, 1.0,
+                                           [(float(m.spp), m.relmse) for m in curve])
+            # compare()'s own reference (seed 0, from the cache) and diffenv image (seed 0 + 2)
+            truth = np.asarray(reference(scene, spp=reference_spp, seed=0))
+            image = np.asarray(render(scene, spp=bias.spp, seed=2))
+            rows.append({
+                "environment": label, "sun_radiance": sun, "scene": name, "alpha": alpha,
+                "diffenv": ours, "curve": curve, "speedups": speedups,
+                "prefilter_s": prefilter_s, "reference_noise": reference_noise,
+                "rim_share": rim_share(scene, image, truth), "crossing": crossing,
+                # at_least: Mitsuba's error stopped falling, N* is unknown (not "visible").
+                "visible": crossing["kind"] == "at_most" or (
+                    crossing["kind"] != "at_least" and crossing["mitsuba_time"] < VISIBLE_SPP)})
+            print(f"[prefiltered] {label:>16} {name:>20}: diffenv relMSE "
+                  f"{head.relmse:.3g} / {bias.relmse:.3g}, N* {spp_label(crossing)}", flush=True)
     return rows
 
 
+def _alpha_text(alpha) -> str:
+    return "SH" if alpha is None else f"{alpha:g}"
+
+
 def compare_markdown(rows: list, size: int, reference_spp: int) -> str:
+    low, high = DIFFENV_SPP[0], max(DIFFENV_SPP)
     spps = [m.spp for m in rows[0]["curve"]]
-    lines = [f"# Prefiltered lighting vs Mitsuba `path` ({size}×{size}, reference "
+    lines = [f"## Prefiltered lighting vs Mitsuba `path` ({size}×{size} pixels, reference "
              f"{reference_spp} spp, relative MSE)", "",
-             "diffenv at 16 spp (its error is its bias); Mitsuba at each spp. Bias *visible* = "
-             f"diffenv's relMSE > Mitsuba's at {VISIBLE_SPP} spp.", "",
-             "| scene | α | diffenv relMSE | diffenv PSNR | " +
-             " | ".join(f"Mitsuba {s} spp" for s in spps) + " |",
-             "|---|---:|---:|---:|" + "---:|" * len(spps)]
+             f"diffenv at {low} and {high} spp: more spp only anti-alias its pixels, so its "
+             f"{high}-spp error is its *bias*. Mitsuba at each spp. *ref. noise* = the "
+             "reference's own noise, contained in every number of the row (σ²/N_ref, from "
+             "Mitsuba's largest spp). *rim* = the share of diffenv's bias in the pixels beyond "
+             f"{RIM_FRACTION:g} of the sphere's projected radius (view angles beyond ≈ 53°, "
+             "the silhouette included).", "",
+             f"| environment | scene | α | diffenv relMSE, {low} spp | diffenv relMSE, {high} "
+             "spp (bias) | diffenv PSNR (dB) | " +
+             " | ".join(f"Mitsuba {s} spp" for s in spps) + " | ref. noise | rim |",
+             "|---|---|---:|---:|---:|---:|" + "---:|" * len(spps) + "---:|---:|"]
     for r in rows:
-        alpha = "SH" if r["alpha"] is None else f"{r['alpha']:g}"
-        lines.append(f"| {r['scene']} | {alpha} | {r['diffenv'].relmse:.3g} | "
-                     f"{r['diffenv'].psnr:.1f} | " +
-                     " | ".join(f"{m.relmse:.3g}" for m in r["curve"]) + " |")
-    lines += ["", "| scene | α | diffenv warm (s) | first call (s, prefilter incl.) | "
-              "Mitsuba time to equal error (s) | speed-up (warm) | speed-up (first call) | "
-              "how | Mitsuba better from spp | bias visible |",
-              "|---|---:|---:|---:|---:|---:|---:|---|---:|---|"]
+        ours = r["diffenv"]
+        lines.append(f"| {r['environment']} | {r['scene']} | {_alpha_text(r['alpha'])} | "
+                     f"{ours[low].relmse:.3g} | {ours[high].relmse:.3g} | "
+                     f"{ours[high].psnr:.1f} | " +
+                     " | ".join(f"{m.relmse:.3g}" for m in r["curve"]) +
+                     f" | {r['reference_noise']:.2g} | {100 * r['rim_share']:.0f} % |")
+    lines += ["", "Equal-error speed-up = Mitsuba's time to reach diffenv's relMSE / diffenv's "
+              "time (Mitsuba's time interpolated log–log on its curve; *how* `at_most`: even "
+              "Mitsuba's 1 spp is better, so its time bounds the speed-up from above; "
+              "`extrapolated`: beyond Mitsuba's largest spp). *First call* = building the "
+              "prefiltered lighting (GGX level or SH projection; the *prefilter* column) + "
+              "the render, kernels already compiled. N* = the spp at which Mitsuba's relMSE "
+              f"equals diffenv's bias ({high}-spp relMSE).", "",
+              f"| environment | scene | α | diffenv warm, {low} / {high} spp (s) | prefilter "
+              f"(s) | speed-up warm, {low} spp | speed-up warm, {high} spp | speed-up first "
+              f"call, {low} spp | how ({low} spp) | N* (spp) | bias visible (N* < "
+              f"{VISIBLE_SPP}) |",
+              "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---|"]
     for r in rows:
-        s, m = r["speedup"], r["diffenv"]
-        alpha = "SH" if r["alpha"] is None else f"{r['alpha']:g}"
-        lines.append(f"| {r['scene']} | {alpha} | {m.time_s:.4f} | {m.first_s:.3f} | "
-                     f"{s['mitsuba_time']:.4g} | {s['speedup']:.3g}× | "
-                     f"{r['first_speedup']:.3g}× | {s['kind']} | "
-                     f"{r['mitsuba_better_at'] or '> budget'} | "
-                     f"{'yes' if r['visible'] else 'no'} |")
-    glossy = [r for r in rows if r["alpha"] is not None]
-    visible = [r["alpha"] for r in glossy if r["visible"]]
-    measured = ", ".join(f"{r['alpha']:g}" for r in glossy)
-    lines += ["", "Roughness at which the split-sum bias becomes visible: " +
-              (f"α = {min(visible):g} (of {measured})" if visible
-               else f"none of the measured roughnesses ({measured})") +
-              f" (criterion: relMSE above Mitsuba's at {VISIBLE_SPP} spp)."]
+        ours, speed = r["diffenv"], r["speedups"]
+        lines.append(f"| {r['environment']} | {r['scene']} | {_alpha_text(r['alpha'])} | "
+                     f"{ours[low].time_s:.4f} / {ours[high].time_s:.4f} | "
+                     f"{r['prefilter_s']:.3f} | {speed[low]['warm']['speedup']:.3g}× | "
+                     f"{speed[high]['warm']['speedup']:.3g}× | "
+                     f"{speed[low]['first']['speedup']:.3g}× | {speed[low]['warm']['kind']} | "
+                     f"{spp_label(r['crossing'])} | {'yes' if r['visible'] else 'no'} |")
+    lines += ["", f"**Rule.** The bias becomes visible at N spp once N > N*: a path-traced "
+              f"image of more than N* spp is closer to the converged image than diffenv's, "
+              f"so diffenv's difference is no longer hidden under the path tracer's noise. "
+              f"It is called visible at a roughness when N* < {VISIBLE_SPP} (a "
+              f"{VISIBLE_SPP}-spp path-traced preview already beats the prefiltered render).",
+              ""]
+    for label in dict.fromkeys(r["environment"] for r in rows):
+        mine = [r for r in rows if r["environment"] == label]
+        glossy = [r for r in mine if r["alpha"] is not None]
+        visible = [f"{r['alpha']:g}" for r in glossy if r["visible"]]
+        hidden = [f"{r['alpha']:g}" for r in glossy if not r["visible"]]
+        per_alpha = "; ".join(f"α = {r['alpha']:g}: N* {spp_label(r['crossing'])}"
+                              for r in glossy)
+        text = f"- *{label}*: split-sum bias " + (
+            f"visible at α = {', '.join(visible)}" if visible else "visible at no measured α")
+        if hidden:
+            text += (f"; hidden under the noise of a {VISIBLE_SPP}-spp render at "
+                     f"α = {', '.join(hidden)}")
+        text += f" ({per_alpha})."
+        orange = next((r for r in mine if r["alpha"] is None), None)
+        if orange is not None:
+            text += (f" SH orange: N* {spp_label(orange['crossing'])}, "
+                     f"{'visible' if orange['visible'] else 'not visible'}.")
+        lines.append(text)
     return "\n".join(lines) + "\n"
 
 
@@ -120,96 +286,157 @@ def plot_compare(rows: list, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    for k, r in enumerate(rows):
-        color = f"C{k}"
-        label = r["scene"]
-        ax.plot([m.time_s for m in r["curve"]], [m.relmse for m in r["curve"]], "o-",
-                color=color, label=f"Mitsuba, {label}")
-        ax.plot([r["diffenv"].time_s], [r["diffenv"].relmse], "s", color=color, ms=9,
-                label=f"diffenv, {label}")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("warm render time (s)")
-    ax.set_ylabel("relative MSE")
-    ax.set_title("prefiltered environment lighting vs path tracing")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
+    labels = list(dict.fromkeys(r["environment"] for r in rows))
+    fig, axes = plt.subplots(1, len(labels), figsize=(5.5 * len(labels), 4.5), squeeze=False,
+                             sharey=True)
+    for axis, label in zip(axes[0], labels):
+        for k, r in enumerate(r for r in rows if r["environment"] == label):
+            color, name = f"C{k}", f"{r['scene']} (α {_alpha_text(r['alpha'])})"
+            axis.plot([m.time_s for m in r["curve"]], [m.relmse for m in r["curve"]], "o-",
+                      color=color, ms=4, label=f"Mitsuba, {name}")
+            ours = [r["diffenv"][spp] for spp in DIFFENV_SPP]
+            axis.plot([m.time_s for m in ours], [m.relmse for m in ours], "s-", color=color,
+                      ms=7, label=f"diffenv {'/'.join(map(str, DIFFENV_SPP))} spp, {name}")
+            first = r["diffenv"][DIFFENV_SPP[0]]
+            axis.plot([first.first_s], [first.relmse], "s", color=color, ms=7, mfc="none")
+        axis.set_xscale("log")
+        axis.set_yscale("log")
+        axis.set_xlabel("render time (s); open square: diffenv's first call")
+        axis.set_title(label)
+        axis.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("relative MSE")
+    axes[0][0].legend(fontsize=6)
     fig.tight_layout()
     with atomic_path(path) as temp:
-        fig.savefig(temp, dpi=120, format="png")
+        fig.savefig(temp, dpi=110, format="png")
     plt.close(fig)
 
 
+def compare_json(rows: list) -> list[dict]:
+    return [{**{k: v for k, v in r.items() if k not in ("diffenv", "curve")},
+             "diffenv": [asdict(m) for m in r["diffenv"].values()],
+             "mitsuba": [asdict(m) for m in r["curve"]]}
+            for r in rows]
+
+
 # ------------------------------------------------------------------------------------------
-#  2. Fit: a cube map from a mirror sphere and from a glossy sphere
+#  2. Fit: a cube map from a mirror sphere and from a glossy sphere, K views
 # ------------------------------------------------------------------------------------------
 
-def _truth_cube(resolution: int) -> CubeMap:
+def truth_cube(resolution: int) -> CubeMap:
+    """The fit's truth: a smooth sky (a 20× sun of 8°, so the α = 0.2 lobe resolves it)."""
     radiance = procedural.environment("sky", sun_radiance=[20.0, 19.0, 17.0],
                                       sun_angular_radius=8.0, sun_direction=[0.45, 0.55, 0.7])
     return procedural.bake(CubeMap, (6, resolution, resolution, 3), radiance)
 
 
-def truth_shape(truth: CubeMap) -> tuple:
-    return tuple(truth.data.shape)
+def sphere_scene(material: Material, environment, views: int, size: int,
+                 envmap_height: int) -> Scene:
+    cameras = [Camera(origin=o, fov=40.0, width=size, height=size)
+               for o in CAMERA_ORIGINS[:views]]
+    scene = Scene(cameras, [SceneObject("sphere", material)], environment=environment)
+    scene.reference.envmap_height = envmap_height
+    return scene
 
 
-def _psnr(fitted: np.ndarray, truth: np.ndarray, seen: np.ndarray) -> float:
-    error = (fitted - truth)[seen]
-    mse = float(np.mean(np.square(error)))
-    peak = float(truth[seen].max())
-    return 10 * math.log10(peak * peak / mse) if mse > 0 else math.inf
+#: Target sources of the fit study: Mitsuba's path tracer, and diffenv itself (the control:
+#: no model mismatch, so what the fit cannot reach there is ill-conditioning, not bias).
+TARGET_SOURCES = ("mitsuba", "diffenv")
 
 
-def run_fit(material: Material, resolution: int, size: int, iterations: int,
-            ref_spp: int) -> dict:
-    truth = _truth_cube(resolution)
-    cameras = [Camera(origin=o, fov=40.0, width=size, height=size) for o in FIT_ORIGINS]
-    scene = Scene(cameras, [SceneObject("sphere", material)], environment=truth)
-    scene.reference.envmap_height = 4 * resolution
-    targets = [np.asarray(reference(scene, spp=ref_spp, camera=k)) for k in range(len(cameras))]
-    # The texels a *mirror* sphere sees from these views: the same texel set for both fits.
-    mirror = Scene(cameras, [SceneObject("sphere", Material("mirror"))], environment=truth)
-    seen = np.asarray(texel_coverage(mirror, "environment"))
-    seen = np.broadcast_to(seen.reshape(seen.shape[:4] if seen.ndim >= 4 else
-                                        seen.shape + (1,)), truth_shape(truth))
-    truth_data = np.asarray(truth.data)
-    scene.environment = CubeMap(np.full(truth_data.shape, 0.5, np.float32))
-    history = {"iteration": [], "time": [], "psnr": []}
-    excluded = [0.0]
-
-    def callback(progress):
-        if progress.iteration % 5 and progress.iteration != iterations:
-            return
-        start = time.perf_counter()
-        fitted = np.asarray(progress.params["environment"])
-        history["iteration"].append(progress.iteration)
-        history["time"].append(progress.elapsed - excluded[0])
-        history["psnr"].append(_psnr(fitted, truth_data, seen))
-        excluded[0] += time.perf_counter() - start
-
-    fit(scene, targets, params=["environment"], iterations=iterations, lr=0.05, spp=1,
-        init=0.5, callback=callback, checkpoint_interval=None, comparison=False)
-    return history
+def run_fit(material: Material, views: int, source: str, args) -> dict:
+    truth_map = truth_cube(args.fit_resolution)
+    truth = np.asarray(truth_map.data.numpy()).reshape(truth_map.shape)
+    scene = sphere_scene(material, CubeMap(truth), views, args.fit_size, 4 * args.fit_resolution)
+    if source == "mitsuba":
+        targets = [np.asarray(reference(scene, spp=args.fit_ref_spp, camera=c))
+                   for c in range(views)]
+    else:
+        targets = [np.asarray(render(scene, spp=args.fit_ref_spp, seed=99, camera=c))
+                   for c in range(views)]
+    # The texels a *mirror* sphere sees from these views: the same set for both objects.
+    seen = texel_coverage(sphere_scene(Material("mirror"), CubeMap(truth), views, args.fit_size,
+                                       4 * args.fit_resolution), spp=4)
+    scene.environment = CubeMap(truth)
+    tracker = ErrorTracker("environment", truth, seen, args.eval_every)
+    result = fit(scene, targets, params=["environment"], iterations=args.fit_iterations,
+                 lr=args.fit_lr, spp=1, init=0.5, seed=views, callback=tracker,
+                 log_interval=args.eval_every, checkpoint_interval=None, comparison=False)
+    fitted = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
+    losses = np.asarray(result.losses, dtype=np.float64)
+    return {"views": views, "targets": source, "seen": int(seen.sum()),
+            "texels": int(seen.size), "rows": tracker.rows, "iterations": result.iterations,
+            "wall_time": result.wall_times[-1],
+            # the loss averaged over the last tenth of the fit: its floor, without the noise
+            "loss_floor": float(losses[-max(1, len(losses) // 10):].mean()),
+            "peak_ratio": float(fitted.max() / truth.max())}
 
 
-def fit_markdown(results: dict, resolution: int, size: int, iterations: int) -> str:
-    lines = [f"# Cube-map recovery: mirror sphere vs glossy sphere (α = 0.2)", "",
-             f"6×{resolution}² cube map, {len(FIT_ORIGINS)} view(s) of {size}² pixels, Mitsuba "
-             f"targets, diffenv.fit (log radiance, lr 0.05, spp 1, {iterations} iterations). "
-             "PSNR over the texels the views see (peak = the truth's max there).", "",
-             "| object | final PSNR (dB) | best PSNR (dB) | wall time (s) | s / iteration |",
-             "|---|---:|---:|---:|---:|"]
-    for name, h in results.items():
-        lines.append(f"| {name} | {h['psnr'][-1]:.2f} | {max(h['psnr']):.2f} | "
-                     f"{h['time'][-1]:.1f} | {h['time'][-1] / max(h['iteration'][-1], 1):.3f} |")
-    (name_a, a), (name_b, b) = list(results.items())[:2]
-    lines += ["", f"Final PSNR difference ({name_b} − {name_a}): "
-              f"{b['psnr'][-1] - a['psnr'][-1]:+.2f} dB; time per iteration ratio "
-              f"{(b['time'][-1] / b['iteration'][-1]) / (a['time'][-1] / a['iteration'][-1]):.2f}× "
-              "(the glossy fit pays the prefilter's forward and adjoint quadrature every "
-              "iteration, and sees the environment only through the GGX low-pass)."]
+def _time_to(rows: list, goal: float) -> str:
+    """Wall time at which the PSNR first reaches ``goal``, as text ('not reached')."""
+    reached = next((t for _, t, p in rows if p >= goal), None)
+    return "not reached" if reached is None else f"{reached:.2f}"
+
+
+def _best(rows: list) -> float:
+    return max(p for _, _, p in rows)
+
+
+def fit_markdown(results: dict, args) -> str:
+    lines = [f"## Cube-map recovery: mirror sphere vs glossy sphere (α = {FIT_ALPHA:g}), "
+             "K views", "",
+             f"6×{args.fit_resolution}² cube map (a smooth sky, sun 20× over 8°), K views of "
+             f"{args.fit_size}² pixels from ±z, ±x, ±y (experiments/fit_envmap.py's order), "
+             f"diffenv.fit (log radiance, init 0.5, lr {args.fit_lr}, spp 1, decorrelated "
+             f"gradients, {args.fit_iterations} iterations). Targets at {args.fit_ref_spp} "
+             "spp: Mitsuba `path`, and diffenv itself as the control (no model mismatch). "
+             "PSNR over the texels a mirror sphere sees from the K views (the same set for "
+             "both objects; peak = the truth's max there); wall time without the PSNR's own "
+             "cost. *Goal* = the lower of the two objects' best PSNRs at that K with Mitsuba "
+             "targets; *time to goal* = the wall time at which each run first reaches it. "
+             "*Loss floor* = the loss over the last 10 % of iterations; *peak* = the fitted "
+             "map's max / the truth's max.", "",
+             "| object | targets | K | seen texels | PSNR @ it 1 | PSNR @ 25 % (time) | "
+             "PSNR @ 50 % (time) | final PSNR (dB) | best PSNR (dB) | wall time (s) | "
+             "s / iteration | time to goal (s) | loss floor | peak |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    goals = {}
+    for (name, source, views), r in results.items():
+        if source == "mitsuba":
+            goals[views] = min(goals.get(views, math.inf), _best(r["rows"]))
+    for (name, source, views), r in results.items():
+        rows = r["rows"]
+
+        def at(fraction):
+            target = fraction * r["iterations"]
+            _, t, p = min(rows, key=lambda row: abs(row[0] - target))
+            return f"{p:.2f} ({t:.2f} s)"
+
+        lines.append(f"| {name} | {source} | {views} | {r['seen']} / {r['texels']} | "
+                     f"{rows[0][2]:.2f} | {at(0.25)} | {at(0.5)} | {rows[-1][2]:.2f} | "
+                     f"{_best(rows):.2f} | {r['wall_time']:.2f} | "
+                     f"{r['wall_time'] / max(r['iterations'], 1):.4f} | "
+                     f"{_time_to(rows, goals.get(views, math.inf))} | "
+                     f"{r['loss_floor']:.3g} | {r['peak_ratio']:.2f} |")
+    lines += ["", "The glossy fit pays the prefilter's quadrature (forward and adjoint) for "
+              "every view and iteration, and sees the environment only through the GGX "
+              "low-pass, so detail finer than the lobe (here the sun's 8° disk) is weakly "
+              "determined whatever K. With Mitsuba targets the loss cannot fall below the "
+              "split-sum model's mismatch, and once it reaches that floor the optimiser can "
+              "trade truth for mismatch at no cost in loss. Per K, glossy sphere:", ""]
+    glossy = f"glossy sphere (α = {FIT_ALPHA:g})"
+    for views in dict.fromkeys(v for (_, _, v) in results):
+        mitsuba = results.get((glossy, "mitsuba", views))
+        control = results.get((glossy, "diffenv", views))
+        if mitsuba is None or control is None:
+            continue
+        peak_it, _, peak = max(mitsuba["rows"], key=lambda row: row[2])
+        lines.append(f"- K = {views}: with Mitsuba targets the PSNR peaks at {peak:.2f} dB "
+                     f"(iteration {peak_it}) and ends at {mitsuba['rows'][-1][2]:.2f} dB, "
+                     f"loss floor {mitsuba['loss_floor'] / control['loss_floor']:.2g}× the "
+                     f"control's, fitted max {mitsuba['peak_ratio']:.2g}× the truth's; the "
+                     f"control ends at {control['rows'][-1][2]:.2f} dB (best "
+                     f"{_best(control['rows']):.2f}).")
     return "\n".join(lines) + "\n"
 
 
@@ -217,14 +444,23 @@ def plot_fit(results: dict, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name, h in results.items():
-        ax.plot(h["time"], h["psnr"], "o-", ms=3, label=name)
-    ax.set_xlabel("wall time (s, PSNR evaluation excluded)")
-    ax.set_ylabel("PSNR of the seen texels (dB)")
-    ax.set_title("environment recovery: mirror vs glossy sphere")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
+    fig, axes = plt.subplots(1, len(TARGET_SOURCES), figsize=(6 * len(TARGET_SOURCES), 4.2),
+                             sharey=True, squeeze=False)
+    colours = {}
+    for (name, source, views), r in results.items():
+        axis = axes[0][TARGET_SOURCES.index(source)]
+        colour = colours.setdefault(views, f"C{len(colours)}")
+        rows = np.array(r["rows"])
+        axis.plot(rows[:, 1], rows[:, 2], "-" if name.startswith("mirror") else "--",
+                  color=colour, label=f"{name}, K = {views}")
+    for axis, source in zip(axes[0], TARGET_SOURCES):
+        axis.set_xscale("log")
+        axis.set_xlabel("wall time (s, PSNR evaluation excluded)")
+        axis.set_title(f"{source} targets: mirror (solid) vs glossy α = {FIT_ALPHA:g} (dashed)",
+                       fontsize=9)
+        axis.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("PSNR of the seen texels (dB)")
+    axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     with atomic_path(path) as temp:
         fig.savefig(temp, dpi=120, format="png")
@@ -238,37 +474,67 @@ def plot_fit(results: dict, path: Path) -> None:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.prefiltered",
                                      description=__doc__.split("\n")[0])
-    parser.add_argument("--size", type=int, default=64, help="image width and height")
-    parser.add_argument("--budget", type=int, default=256, help="largest Mitsuba spp")
+    parser.add_argument("--size", type=int, default=128, help="image width and height")
+    parser.add_argument("--mitsuba-spp", type=int, nargs="+", default=[1, 4, 16, 64, 256])
     parser.add_argument("--reference-spp", type=int, default=1024)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--fit-resolution", type=int, default=8)
-    parser.add_argument("--fit-size", type=int, default=32)
-    parser.add_argument("--fit-iterations", type=int, default=60)
+    parser.add_argument("--repeats", type=int, default=5, help="warm timed calls (median)")
+    parser.add_argument("--sun-radiances", type=float, nargs="+", default=[0.0, 20.0],
+                        help="sun radiance of the extra environments (the seed sky's is 2e4)")
+    parser.add_argument("--fit-views", type=int, nargs="+", default=[1, 3, 6])
+    parser.add_argument("--fit-resolution", type=int, default=16)
+    parser.add_argument("--fit-size", type=int, default=48)
+    parser.add_argument("--fit-iterations", type=int, default=200)
+    parser.add_argument("--fit-lr", type=float, default=0.05)
     parser.add_argument("--fit-ref-spp", type=int, default=64)
+    parser.add_argument("--eval-every", type=int, default=5)
+    parser.add_argument("--no-compare", action="store_true")
     parser.add_argument("--no-fit", action="store_true")
     parser.add_argument("-o", "--out", default=str(RESULTS))
     args = parser.parse_args(argv)
+    if any(not 1 <= v <= len(CAMERA_ORIGINS) for v in args.fit_views):
+        parser.error(f"--fit-views: each K must be in 1..{len(CAMERA_ORIGINS)}, "
+                     f"got {args.fit_views}")
+    if any(not (math.isfinite(s) and s >= 0) for s in args.sun_radiances):
+        parser.error(f"--sun-radiances: finite values >= 0 expected, got {args.sun_radiances}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    shown = sys.argv[1:] if argv is None else argv
+    header = (f"Command: `python -m experiments.prefiltered {' '.join(shown)}`  \n"
+              f"Variant {mi.variant()}, Mitsuba {mi.__version__}, Dr.Jit {dr.__version__}, "
+              f"{os.cpu_count()} CPU threads visible.\n\n")
 
-    rows = run_compare(args.size, args.budget, args.reference_spp, args.repeats, out)
-    text = compare_markdown(rows, args.size, args.reference_spp)
-    with atomic_write(out / "prefiltered.md") as stream:
-        stream.write(text)
-    plot_compare(rows, out / "prefiltered.png")
-    print(text)
+    if not args.no_compare:
+        environments = [("sky + sun 2·10⁴", None)] + [
+            ("sky, no sun" if s == 0 else f"sky + sun {s:g}", s) for s in args.sun_radiances]
+        rows = run_compare(environments, args.size, tuple(args.mitsuba_spp),
+                           args.reference_spp, args.repeats)
+        text = ("# Prefiltered lighting against Mitsuba, with and without the sun\n\n" + header
+                + compare_markdown(rows, args.size, args.reference_spp))
+        with atomic_write(out / "prefiltered.md") as stream:
+            stream.write(text)
+        write_json_atomic(out / "prefiltered.json", compare_json(rows))
+        plot_compare(rows, out / "prefiltered.png")
+        print(text)
 
     if not args.no_fit:
         results = {}
-        for name, material in (("mirror sphere", Material("mirror")),
-                               ("glossy sphere (α = 0.2)",
-                                Material("rough_mirror", alpha=0.2, color=(1.0, 1.0, 1.0)))):
-            results[name] = run_fit(material, args.fit_resolution, args.fit_size,
-                                    args.fit_iterations, args.fit_ref_spp)
-        text = fit_markdown(results, args.fit_resolution, args.fit_size, args.fit_iterations)
+        for views in args.fit_views:
+            for source in TARGET_SOURCES:
+                for name, material in (("mirror sphere", Material("mirror")),
+                                       (f"glossy sphere (α = {FIT_ALPHA:g})",
+                                        Material("rough_mirror", alpha=FIT_ALPHA,
+                                                 color=(1.0, 1.0, 1.0)))):
+                    r = run_fit(material, views, source, args)
+                    results[(name, source, views)] = r
+                    print(f"[prefiltered] fit {name}, {source} targets, K = {views}: "
+                          f"best {_best(r['rows']):.2f} dB, final {r['rows'][-1][2]:.2f} dB",
+                          flush=True)
+        text = ("# Environment recovery from a glossy sphere, beside the mirror sphere\n\n" +
+                header + fit_markdown(results, args))
         with atomic_write(out / "prefiltered_fit.md") as stream:
             stream.write(text)
+        write_json_atomic(out / "prefiltered_fit.json",
+                          [{"object": name, **r} for (name, _, _), r in results.items()])
         plot_fit(results, out / "prefiltered_fit.png")
         print(text)
     return 0
