@@ -92,6 +92,13 @@ def capture_cubemap(scene, center=(0.0, 0.0, 0.0), resolution: int = 64, spp: in
     if center.shape != (3,) or not np.all(np.isfinite(center)):
         raise ValueError(f"capture_cubemap(): center must be 3 finite numbers, got {center!r}")
     exclude = tuple(int(i) for i in exclude)
+    bad = [i for i in exclude if not 0 <= i < len(scene.objects)]
+    if bad:
+        raise ValueError(f"capture_cubemap(): exclude holds object indices {bad}; the scene has "
+                         f"objects 0..{len(scene.objects) - 1}")
+    if filter not in ("linear", "nearest"):
+        raise ValueError(f"capture_cubemap(): filter must be 'linear' or 'nearest', "
+                         f"got {filter!r}")
     scenes = build_scenes(scene, face_sensor_dicts(center, resolution, spp), exclude)
     faces = np.empty((6, resolution, resolution, 3), dtype=np.float32)
     for face in range(6):

@@ -230,8 +230,7 @@ def main(argv=None) -> int:
     except CliError as error:
         print(f"diffenv: error: {error}", file=sys.stderr)
         return EXIT_USAGE
-    except (SceneError, ImageError, BackendError, FileNotFoundError, ValueError,
-            TypeError) as error:
+    except (SceneError, ImageError, BackendError, OSError, ValueError, TypeError) as error:
         print(f"diffenv: error: {error}", file=sys.stderr)
         return EXIT_USAGE
     except SystemExit as exit_:       # --help

@@ -22,8 +22,9 @@ Method
 * Equal-error speed-up (per diffenv point, error e and time t): the time Mitsuba needs to reach
   e, interpolated linearly in log(error)–log(time) between the two curve points that bracket e,
   divided by t. When Mitsuba's best point is still worse than e the last two points' log-log
-  slope is extrapolated and the result is marked ``extrapolated``; when even Mitsuba's cheapest
-  point beats e, its time gives an upper bound (``at_most``).
+  slope is extrapolated and the result is marked ``extrapolated`` (or, if that slope does not
+  fall, its slowest time is a lower bound: ``at_least``); when even Mitsuba's cheapest point
+  beats e, its time gives an upper bound (``at_most``).
 """
 
 from __future__ import annotations
@@ -144,9 +145,12 @@ def equal_error_speedup(error: float, time_s: float, curve: list[tuple[float, fl
         curve: Mitsuba's (time, error) points, any order (at least one).
 
     Returns:
-        dict: ``mitsuba_time`` (s), ``speedup`` and ``kind`` — ``"interpolated"``,
-        ``"extrapolated"`` (beyond Mitsuba's best point) or ``"at_most"`` (Mitsuba's cheapest
-        point already reaches the error; its time bounds the speed-up from above).
+        dict: ``mitsuba_time`` (s), ``speedup`` and ``kind`` — ``"interpolated"`` (at the
+        earliest crossing of the time-ordered curve), ``"extrapolated"`` (beyond Mitsuba's best
+        point, along its last log-log slope), ``"at_most"`` (Mitsuba's cheapest point already
+        reaches the error; its time bounds the speed-up from above), ``"at_least"`` (Mitsuba
+        never reaches the error and its curve cannot be extrapolated; its slowest time bounds
+        the speed-up from below) or ``"undefined"`` (no usable points).
     """
     points = sorted((t, e) for t, e in curve if t > 0 and e > 0)
     if not points or not error > 0 or not time_s > 0:
@@ -380,20 +384,36 @@ def add_subparser(subparsers):
     return parser
 
 
+def _count(minimum: int):
+    """argparse type: an integer >= minimum, refused with the value and the bound otherwise."""
+    import argparse
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+    return parse
+
+
 def configure_parser(parser):
     parser.add_argument("scene", help="scene file (.toml)")
     parser.add_argument("--backend", choices=("llvm", "cuda"), default=None,
                         help="Dr.Jit backend (default: CUDA with a GPU, else LLVM)")
     parser.add_argument("-o", "--out", default=None,
                         help="output folder (default: out/compare/<scene name>)")
-    parser.add_argument("--diffenv-spp", type=int, nargs="+", default=[1, 4, 16])
-    parser.add_argument("--mitsuba-budget", type=int, default=256,
+    parser.add_argument("--diffenv-spp", type=_count(1), nargs="+", default=[1, 4, 16])
+    parser.add_argument("--mitsuba-budget", type=_count(1), default=256,
                         help="largest Mitsuba spp of the 1, 2, 4, ... curve")
-    parser.add_argument("--reference-spp", type=int, default=None)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--size", type=int, default=None,
+    parser.add_argument("--reference-spp", type=_count(1), default=None)
+    parser.add_argument("--repeats", type=_count(3), default=3,
+                        help="warm timed calls per point (>= 3: their median)")
+    parser.add_argument("--size", type=_count(1), default=None,
                         help="override the camera's width and height (pixels)")
-    parser.add_argument("--map-resolutions", type=int, nargs="*", default=[],
+    parser.add_argument("--map-resolutions", type=_count(1), nargs="*", default=[],
                         help="also run diffenv with the environment resampled to these cube sizes")
     parser.add_argument("--metric", choices=METRICS, default="relmse")
     parser.add_argument("--force", action="store_true", help="re-render the reference")
@@ -411,6 +431,8 @@ def run_from_args(args) -> int:
             cam.width = cam.height = int(args.size)
     name = Path(args.scene).stem
     out = Path(args.out) if args.out else Path("out") / "compare" / name
+    if out.exists() and not out.is_dir():     # found now, not after minutes of rendering
+        raise ValueError(f"diffenv compare: -o {str(out)!r} exists and is not a folder")
     result = compare(scene, out, diffenv_spp=args.diffenv_spp,
                      mitsuba_budget=args.mitsuba_budget, reference_spp=args.reference_spp,
                      repeats=args.repeats, map_resolutions=args.map_resolutions,

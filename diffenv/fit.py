@@ -902,7 +902,8 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         "smoothness": [list(p.smoothness) if p.smoothness else None for p in params_list],
         "initial": [hashlib.sha256(p.initial.tobytes()).hexdigest()[:16] for p in params_list],
         "targets": [v.digest for v in views], "cameras": [v.camera for v in views],
-        "light_angles": [v.light_angle for v in views], "loss": loss, "spp": spp,
+        "light_angles": [v.light_angle for v in views],
+        "lights": [repr(v.lights) for v in views], "loss": loss, "spp": spp,
         "seed": seed, "views_per_iteration": views_per_iteration,
         "schedule": schedule if isinstance(schedule, str) else "callable",
         "iterations": iterations if schedule != "constant" else None,
@@ -1025,8 +1026,10 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
                 _save_checkpoint(checkpoint_path, opt, params_list, completed, history,
                                  fingerprint, nonfinite_before + int(nonfinite.numpy()[0]))
             if callback is not None:
+                # the maps *after* this iteration's step (p.map.data still holds the values
+                # this iteration rendered with)
                 callback(Progress(completed, dr.detach(total),
-                                  {p.name: p.map.data for p in params_list},
+                                  {p.name: dr.detach(p.value(opt[p.name])) for p in params_list},
                                   time_offset + time.perf_counter() - clock))
         success = True
     finally:

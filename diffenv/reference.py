@@ -103,7 +103,7 @@ import mitsuba as mi
 import numpy as np
 
 #: Bump whenever the translation above changes, so stale cached references are not reused.
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 
 #: Lanes per Mitsuba render pass (pixels × spp): bounds the wavefront's memory (a few hundred
 #: bytes per lane in the path integrator) to a few GiB on either backend.
@@ -593,8 +593,9 @@ def pass_seed(seed: int, index: int) -> int:
 def render_parts(scenes: list[mi.Scene], spp: int, seed: int = 0, progress: bool = False,
                  sensor: int = 0, desc: str = "reference") -> np.ndarray:
     """Sum over ``scenes`` of their renders at ``spp`` by sensor ``sensor``, each split into
-    passes of at most :data:`MAX_LANES_PER_PASS` lanes and averaged (weights = the passes'
-    spp). Returns float32 (H, W, 3)."""
+    passes of at most :data:`MAX_LANES_PER_PASS` lanes and averaged, each pass weighted by the
+    spp its sampler really took (a stratified sampler may round a pass's count up, e.g.
+    multijitter's 7 → 8). Returns float32 (H, W, 3)."""
     film = scenes[0].sensors()[sensor].film()
     pixels = int(film.size()[0]) * int(film.size()[1])
     per_pass = int(max(1, min(spp, MAX_LANES_PER_PASS // max(pixels, 1))))
@@ -604,19 +605,21 @@ def render_parts(scenes: list[mi.Scene], spp: int, seed: int = 0, progress: bool
     if progress and len(steps) > 1:
         from tqdm.auto import tqdm
         bar = tqdm(total=spp * len(scenes), desc=desc, unit="spp")
-    total = None
+    sums, weights = [None] * len(scenes), [0] * len(scenes)
     try:
         for part, index, count in steps:
             image = mi.render(scenes[part], sensor=sensor, spp=count,
                               seed=pass_seed(seed, part * 100003 + index))
-            array = np.asarray(image, dtype=np.float64)[..., :3] * (count / spp)
-            total = array if total is None else total + array
+            taken = int(scenes[part].sensors()[sensor].sampler().sample_count())
+            array = np.asarray(image, dtype=np.float64)[..., :3] * taken
+            sums[part] = array if sums[part] is None else sums[part] + array
+            weights[part] += taken
             if bar is not None:
                 bar.update(count)
     finally:
         if bar is not None:
             bar.close()
-    return total.astype(np.float32)
+    return sum(total / weight for total, weight in zip(sums, weights)).astype(np.float32)
 
 
 # ------------------------------------------------------------------------------------------
@@ -686,6 +689,7 @@ def cache_key(scene, spp: int, seed: int, camera: int) -> str:
     h = hashlib.sha256()
     h.update(json.dumps({"scene": scene_digest(scene), "spp": int(spp), "seed": int(seed),
                          "camera": int(camera), "mitsuba": mi.__version__,
+                         "variant": mi.variant(),
                          "drjit": dr.__version__, "format": FORMAT_VERSION,
                          "lanes": MAX_LANES_PER_PASS}, sort_keys=True).encode())
     return h.hexdigest()

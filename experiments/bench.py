@@ -85,7 +85,8 @@ def cold_first_call(name: str, size: int, spp: int = 1) -> float:
     (Dr.Jit 1.5 has no switch for its ``~/.drjit`` cache, so ``HOME`` is an empty folder):
     tracing, kernel compilation and the run."""
     with tempfile.TemporaryDirectory() as home:
-        env = dict(os.environ, HOME=home)
+        # the same backend as this process (set_backend() does not export DIFFENV_BACKEND)
+        env = dict(os.environ, HOME=home, DIFFENV_BACKEND=mi.variant().split("_")[0])
         result = subprocess.run([sys.executable, "-c", _COLD,
                                  str(ROOT / "scenes" / f"{name}.toml"), str(size), str(spp)],
                                 capture_output=True, text=True, env=env, timeout=600,

@@ -134,11 +134,15 @@ def run_scene(name, builder, args):
         def track(progress, rows=rows, own=own):
             if progress.iteration % args.eval_every and progress.iteration != 1:
                 return
+            # wait for the iteration's kernels (fit time), then score (the tracker's own time)
+            wait_start = time.perf_counter()
+            dr.sync_thread()
             start = time.perf_counter()
+            done = progress.elapsed + (start - wait_start) - own[0]
             value = np.asarray(progress.params["objects.0.bump"].numpy()).reshape(truth.shape)
             height_rms, angle = errors(value, truth, seen, scale, du_length, dv_length)
             own[0] += time.perf_counter() - start
-            rows.append((progress.iteration, progress.elapsed - own[0], height_rms, angle))
+            rows.append((progress.iteration, done, height_rms, angle))
 
         fit(scene, targets, params=["objects.0.bump"], iterations=args.iterations, lr=args.lr,
             init=0.0, spp=args.spp, callback=track, log_interval=args.eval_every)

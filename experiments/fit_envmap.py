@@ -96,11 +96,17 @@ class ErrorTracker:
     def __call__(self, progress):
         if progress.iteration % self.every and progress.iteration != 1:
             return
+        # The fit's clock stopped when this iteration was *submitted*; its kernels may still
+        # be running. Wait for them and count that wait as fit time; only the scoring below
+        # is the tracker's own time, taken out of every later row.
+        wait_start = time.perf_counter()
+        dr.sync_thread()
         start = time.perf_counter()
+        done = progress.elapsed + (start - wait_start) - self.own_time
         value = np.asarray(progress.params[self.name].numpy()).reshape(self.truth.shape)
         score = psnr(value, self.truth, self.seen)
         self.own_time += time.perf_counter() - start
-        self.rows.append((progress.iteration, progress.elapsed - self.own_time, score))
+        self.rows.append((progress.iteration, done, score))
 
 
 def save_plot(path, draw):

@@ -36,11 +36,19 @@ SCENES = Path(__file__).resolve().parent.parent / "scenes"
 # ------------------------------------------------------------------------------------------
 
 def object_mask(scene, camera: int = 0) -> np.ndarray:
-    """(H, W) bool: the pixel centre's primary ray hits an object."""
+    """(H, W) bool: the pixel centre's primary ray hits an object — diffenv's geometry or, with
+    a really displaced reference, the displaced surface (its silhouette reaches further, and
+    those pixels are part of bump mapping's error)."""
+    from diffenv.reference import build_scenes
     from diffenv.render import primary_rays
     cam = scene.camera(camera)
-    si = scene.mitsuba_scene().ray_intersect(primary_rays(cam, 1, 0, jitter=False))
-    return np.asarray(si.is_valid()).reshape(int(cam.height), int(cam.width))
+    rays = primary_rays(cam, 1, 0, jitter=False)
+    hit = scene.mitsuba_scene().ray_intersect(rays).is_valid()
+    if scene.reference.bump == "displaced" and scene.reference.environment == "distant" and \
+            any(obj.bump is not None for obj in scene.objects):
+        for part in build_scenes(scene, cam.sensor_dict()):    # shapes only: no room walls
+            hit |= part.ray_intersect(rays).is_valid()
+    return np.asarray(hit).reshape(int(cam.height), int(cam.width))
 
 
 def measure(scene, spp: int, camera: int = 0, diffenv_scene=None) -> dict:

@@ -103,3 +103,32 @@ def test06_compare_and_fit_are_wired(tmp_path, capsys, monkeypatch):
                    "--param", "environment", "--lr", "-1", "-o", str(tmp_path / "fit")])
     err = capsys.readouterr().err
     assert status == 2 and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("args, message", [
+    (["compare", "{good}", "--size", "0", "-o", "{tmp}/c"], "must be >= 1, got 0"),
+    (["compare", "{good}", "--repeats", "2", "-o", "{tmp}/c"], "must be >= 3, got 2"),
+    (["compare", "{good}", "-o", "{tmp}/afile"], "exists and is not a folder"),
+    (["render", "{good}", "-o", "{tmp}/adir.png", "--width", "8", "--height", "8"],
+     "adir.png"),
+])
+def test07_more_bad_arguments_exit_2(tmp_path, capsys, args, message):
+    """Bad compare counts, an output folder that is a file, an output file that is a folder:
+    one message, status 2, no traceback (OSError included), checked before any rendering."""
+    (tmp_path / "afile").write_text("x")
+    (tmp_path / "adir.png").mkdir()
+    fill = {"good": str(SCENES_DIR / "room_cube.toml"), "tmp": str(tmp_path)}
+    status = main([a.format(**fill) for a in args])
+    err = capsys.readouterr().err
+    assert status == 2 and message in err and "Traceback" not in err, err
+
+
+def test08_capture_checks_its_arguments():
+    """capture_cubemap refuses exclude indices the scene lacks and unknown filters up front."""
+    from diffenv.capture import capture_cubemap
+    from diffenv.scene import load_scene
+    scene = load_scene(SCENES_DIR / "mirror_sphere.toml")
+    with pytest.raises(ValueError, match=r"exclude holds object indices \[3\]"):
+        capture_cubemap(scene, resolution=4, spp=1, exclude=[3])
+    with pytest.raises(ValueError, match="filter must be 'linear' or 'nearest', got 'cubic'"):
+        capture_cubemap(scene, resolution=4, spp=1, filter="cubic")

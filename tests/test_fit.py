@@ -288,3 +288,17 @@ def test11_decorrelated_gradient_keeps_the_truth():
     assert drift[True] < 0.045, f"decorrelated drift {drift[True]:.4f} (expected < 0.045)"
     assert drift[False] > 2 * drift[True], \
         f"shared drift {drift[False]:.4f} vs decorrelated {drift[True]:.4f}: expected ≥ 2×"
+
+
+def test12_callback_sees_the_maps_after_each_step(np_rng):
+    """Progress.params after iteration k are the maps after k optimiser steps: after the last
+    iteration they equal the fit's result (and differ from the initial map)."""
+    truth = cube_truth(np_rng)
+    seen = []
+    result = fit(mirror_scene(truth), [mirror_target(truth)], iterations=3, lr=0.1, init=0.5,
+                 jitter=False, callback=lambda p: seen.append(np.array(p.params["environment"])))
+    final = np.array(result.params["environment"])
+    assert len(seen) == 3
+    # the same float32 values, read through the same exp(θ) (log parameterisation)
+    np.testing.assert_allclose(seen[-1], final, rtol=1e-6)
+    assert not np.allclose(seen[0], 0.5), "after one step the map must have moved"
