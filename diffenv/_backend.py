@@ -63,9 +63,11 @@ def libllvm_version(path: str) -> int | None:
     Recognises ``libLLVM-19.so``, ``libLLVM.so.19.1``, ``libLLVM-19.0.1.so`` and
     ``/usr/lib/llvm-19/lib/libLLVM.so``. Returns ``None`` when the name says nothing.
     """
-    for candidate in (path, os.path.realpath(path)):
+    for candidate in (os.path.realpath(path), path):
         name = os.path.basename(candidate)
-        match = (re.match(r"libLLVM-(\d+)", name) or re.match(r"libLLVM\.so\.(\d+)", name)
+        # ``libLLVM.so.19.1`` carries the version; a bare ``libLLVM.so.1`` is only a SONAME
+        # suffix (apt.llvm.org's /usr/lib/llvm-19/lib/libLLVM.so.1), so it needs major.minor.
+        match = (re.match(r"libLLVM-(\d+)", name) or re.match(r"libLLVM\.so\.(\d+)\.\d+", name)
                  or re.match(r"libLLVM\.(\d+)\.dylib", name))
         if match:
             return int(match.group(1))

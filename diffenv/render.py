@@ -117,6 +117,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .maps.base import apply_rotation
 from .scene import (FAR_CLIP, MATERIALS, NEAR_CLIP, Camera, Scene, SceneError,
                     lit_by_environment, lit_by_lights)
 
@@ -237,6 +238,10 @@ def light_rotation(angle_deg: float | None):
     """The world rotation about +y applied to every light by ``render(light_angle=...)``."""
     if angle_deg is None:
         return None
+    if isinstance(angle_deg, bool) or not isinstance(angle_deg, (int, float, np.floating)) \
+            or not math.isfinite(angle_deg):
+        raise ValueError(f"render(): light_angle must be a finite number of degrees or None, "
+                         f"got {angle_deg!r}")
     return mi.ScalarTransform4f().rotate([0, 1, 0], float(angle_deg))
 
 
@@ -292,19 +297,19 @@ def analytic_shape(obj) -> bool:
     if obj.shape not in ("sphere", "rectangle"):
         return False
     linear, _ = _affine(obj)
+    # A mirroring transform (det < 0) makes Mitsuba flip the shape's normals and uv
+    # orientation; the closed forms assume a proper one, so those objects go to Mitsuba.
+    if np.linalg.det(linear) <= 0:
+        return False
     if obj.shape == "rectangle":
-        return bool(np.linalg.det(linear) > 0)
+        return True
     gram = linear.T @ linear
     scale2 = gram[0, 0]
     return bool(scale2 > 0 and np.allclose(gram, scale2 * np.eye(3), rtol=0,
                                            atol=_SIMILARITY_RTOL * scale2))
 
 
-def _apply(matrix: np.ndarray, v) -> mi.Vector3f:
-    """``matrix @ v`` with the matrix baked in as literals (it is fixed per scene object)."""
-    m = matrix.astype(np.float32)
-    return mi.Vector3f(*[float(m[i, 0]) * v.x + float(m[i, 1]) * v.y + float(m[i, 2]) * v.z
-                         for i in range(3)])
+_apply = apply_rotation     # ``matrix @ v`` with the (per-object) matrix baked in as literals
 
 
 def _vector(values) -> mi.Vector3f:
@@ -583,7 +588,30 @@ def _check_scene(scene: Scene) -> None:
                 "lights", "environment", "both"):
             raise SceneError(f"render(): objects[{index}].material.lit_by = "
                              f"{obj.material.lit_by!r}; allowed: lights, environment, both")
+    # Scenes built in Python skip the file loader's checks: the ones that would otherwise end
+    # inside Dr.Jit (zero sizes) or silently black (non-finite or zero vectors).
+    for index, cam in enumerate(scene.cameras):
+        for name in ("width", "height"):
+            value = getattr(cam, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise SceneError(f"render(): cameras[{index}].{name} must be an integer >= 1, "
+                                 f"got {value!r}")
+        if not (isinstance(cam.fov, (int, float)) and 0 < cam.fov < 180):
+            raise SceneError(f"render(): cameras[{index}].fov must be in (0, 180) degrees, "
+                             f"got {cam.fov!r}")
+    if not (isinstance(scene.environment_scale, (int, float))
+            and math.isfinite(scene.environment_scale) and scene.environment_scale >= 0):
+        raise SceneError(f"render(): environment_scale must be a finite number >= 0, got "
+                         f"{scene.environment_scale!r}")
     for index, light in enumerate(scene.lights):
+        vector = light.position if light.kind == "point" else light.direction
+        if vector is not None and (not np.all(np.isfinite(np.asarray(vector, float)))
+                                   or (light.kind == "directional"
+                                       and not np.any(np.asarray(vector, float)))):
+            raise SceneError(f"render(): lights[{index}] ({light.kind}) needs a finite"
+                             f"{' non-zero' if light.kind == 'directional' else ''} "
+                             f"{'position' if light.kind == 'point' else 'direction'}, got "
+                             f"{tuple(vector)!r}")
         if light.kind not in ("point", "directional"):
             raise SceneError(f"render(): lights[{index}].kind = {light.kind!r}; allowed: "
                              f"point, directional")
@@ -614,8 +642,9 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
         map tensor (environment texels, height/normal map texels).
 
     Raises:
-        TypeError, ValueError: bad scene, spp, seed, camera index or intersector (the message
-            says which).
+        TypeError, ValueError, diffenv.SceneError: bad scene (materials, cameras, lights,
+            environment_scale), spp, seed, camera index, light_angle or intersector (the
+            message says which).
     """
     _check_scene(scene)
     spp = _check_spp("render()", spp)

@@ -34,11 +34,16 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
+
+try:
+    import tomllib
+except ModuleNotFoundError:       # Python 3.10: the same parser, packaged as tomli
+    import tomli as tomllib
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 import mitsuba as mi
+import numpy as np
 
 from .errors import SceneError
 
@@ -282,10 +287,10 @@ class _Context:
             raise self.error(key, f"expected a finite number, got {_describe(value)}")
         low_fail = minimum is not None and (value <= minimum if exclusive else value < minimum)
         if low_fail or (maximum is not None and value > maximum):
-            bound = (f"> {minimum}" if exclusive else f">= {minimum}") if minimum is not None \
-                else ""
+            parts = [] if minimum is None else [f"> {minimum}" if exclusive else f">= {minimum}"]
             if maximum is not None:
-                bound = f"{bound} and <= {maximum}".strip(" and")
+                parts.append(f"<= {maximum}")
+            bound = " and ".join(parts)
             raise self.error(key, f"expected a number {bound}, got {value!r}")
         return float(value)
 
@@ -312,9 +317,12 @@ class _Context:
     def path(self, key: str, value) -> str:
         """A file path resolved against the scene file's folder; it must exist."""
         name = self.string(key, value)
-        resolved = name if os.path.isabs(name) or self.base_dir is None \
-            else os.path.join(self.base_dir, name)
-        resolved = os.path.abspath(resolved)
+        if not os.path.isabs(name) and self.base_dir is None:
+            # never the working directory (a scene dict has no folder of its own)
+            raise self.error(key, f"relative path {name!r} needs base_dir (scene_from_dict) or "
+                                  f"a scene file (load_scene); or give an absolute path")
+        resolved = os.path.abspath(name if os.path.isabs(name) else
+                                   os.path.join(self.base_dir, name))
         if not os.path.isfile(resolved):
             raise self.error(key, f"file {name!r} not found (looked for {resolved})")
         return resolved
@@ -409,6 +417,15 @@ def _texture_source(ctx: _Context, key: str, table: dict) -> tuple[str | None, s
     return None, ctx.string(f"{key}.pattern", table["pattern"])
 
 
+def _pattern_only(ctx: _Context, key: str, table: dict, is_pattern: bool) -> None:
+    """'resolution' and 'params' only mean something for a procedural pattern: refuse them
+    with any other source rather than accept and ignore them."""
+    for name in ("resolution", "params"):
+        if name in table and not is_pattern:
+            raise ctx.error(f"{key}.{name}", "only a 'pattern' source takes 'resolution' and "
+                                             "'params'")
+
+
 def _params(ctx: _Context, key: str, table: dict) -> dict:
     params = table.get("params", {})
     if not isinstance(params, dict):
@@ -424,6 +441,7 @@ def _bump(ctx: _Context, key: str, table) -> tuple[Any, dict]:
     table = ctx.table(key, table, BUMP_KEYS)
     kind = ctx.choice(f"{key}.kind", table.get("kind", "height"), ("height", "normal"))
     file, pattern = _texture_source(ctx, key, table)
+    _pattern_only(ctx, key, table, pattern is not None)
     spec = {"kind": kind, "file": file, "pattern": pattern, "params": _params(ctx, key, table)}
     if "resolution" in table:
         spec["resolution"] = ctx.integer(f"{key}.resolution", table["resolution"], 2)
@@ -514,6 +532,7 @@ def _environment(ctx: _Context, key: str, table) -> tuple[Any, float]:
     if len(sources) != 1:
         raise ctx.error(key, f"give exactly one of {', '.join(allowed_sources)}; got "
                              f"{', '.join(sources) or 'none'}")
+    _pattern_only(ctx, key, table, sources[0] == "pattern")
     if "to_eye" in table and kind != "sphere":
         raise ctx.error(f"{key}.to_eye", f"only a 'sphere' map has to_eye (type is {kind!r})")
     kwargs = {}
@@ -557,6 +576,12 @@ def _environment(ctx: _Context, key: str, table) -> tuple[Any, float]:
         shape = {"cube": (6, resolution, resolution, 3), "sphere": (resolution, resolution, 3),
                  "latlong": (resolution, 2 * resolution, 3),
                  "cylinder": (resolution, 2 * resolution, 3)}[kind]
+        if "to_eye" in kwargs:
+            # bake() evaluates at map-frame (eye-frame) directions; a procedural sky is defined
+            # in the world, so rotate back: world = to_eyeᵀ · eye, i.e. row vectors d @ to_eye.
+            to_eye = np.asarray(kwargs["to_eye"], dtype=np.float64)
+            world_radiance = radiance
+            radiance = lambda d: world_radiance(np.asarray(d) @ to_eye)  # noqa: E731
         return procedural.bake(map_cls, shape, radiance, **kwargs), scale
     except SceneError:
         raise

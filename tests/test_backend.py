@@ -38,6 +38,7 @@ def test01_version_from_file_name():
     assert libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19
     assert libllvm_version("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1") == 15
     assert libllvm_version("/usr/lib/llvm-18/lib/libLLVM.so") == 18
+    assert libllvm_version("/usr/lib/llvm-19/lib/libLLVM.so.1") == 19     # SONAME, not v1
     assert libllvm_version("/opt/homebrew/opt/llvm/lib/libLLVM.dylib") is None
 
 

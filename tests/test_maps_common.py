@@ -30,3 +30,22 @@ def test01_assume_unit_is_the_same_lookup(kind, np_rng):
     # it then uses differ by a few ulp, which bilinear weights pass on at ~1e-6 of a texel
     np.testing.assert_allclose(fast, robust, atol=2e-5)
     assert np.all(fast[:, -3:] == 0), fast[:, -3:]
+
+
+@pytest.mark.parametrize("kind", sorted(MAPS))
+def test02_rotated_lookup_is_one_lazy_kernel(kind, np_rng):
+    """A lookup through a to_world rotation records lazily (no kernel runs before dr.eval, i.e.
+    no host round trip through numpy) and then evaluates as a single kernel."""
+    data = MAPS[kind](np_rng).data
+    rotation = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], np.float32)   # 90° about z
+    env = type(MAPS[kind](np_rng))(data, to_world=rotation) if kind != "sphere" else \
+        SphereMap(data, to_eye=rotation.T)
+    d = mi.Vector3f(np_rng.normal(size=(3, 64)).astype(np.float32))
+    dr.eval(d)
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.kernel_history_clear()
+        color = env.lookup(d)
+        launched_before_eval = len(dr.kernel_history([dr.KernelType.JIT]))
+        dr.eval(color)
+        launched = len(dr.kernel_history([dr.KernelType.JIT]))
+    assert launched_before_eval == 0 and launched == 1, (launched_before_eval, launched)

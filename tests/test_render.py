@@ -324,3 +324,22 @@ def test11_intersector_choice_and_fallback():
                      [SceneObject("sphere", Material("mirror"), scale=(1.0, 0.5, 1.0))])
     from diffenv.render import analytic_shape
     assert not analytic_shape(squashed.objects[0])
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda s: setattr(s.cameras[0], "width", 0), r"cameras\[0\].width must be an integer >= 1"),
+    (lambda s: setattr(s.cameras[0], "fov", 180), r"cameras\[0\].fov must be in \(0, 180\)"),
+    (lambda s: setattr(s, "environment_scale", float("nan")), "environment_scale must be"),
+    (lambda s: s.lights.append(Light("directional", direction=(0, 0, 0))),
+     r"lights\[0\] \(directional\) needs a finite non-zero direction"),
+])
+def test12_python_built_scenes_are_checked(change, message):
+    """A Scene built in Python gets the same checks as a scene file's loader would give, instead
+    of an error from inside Dr.Jit or a silently black image."""
+    scene = Scene([Camera(width=8, height=8)], [SceneObject("sphere", Material("mirror"))])
+    change(scene)
+    with pytest.raises(Exception, match=message) as info:
+        render(scene)
+    assert type(info.value).__name__ == "SceneError"
+    with pytest.raises(ValueError, match="light_angle must be a finite number"):
+        render(Scene([Camera(width=8, height=8)], []), light_angle=float("nan"))

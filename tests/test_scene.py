@@ -130,3 +130,51 @@ def test08_mitsuba_scene_is_cached_and_rebuilt_on_change():
     assert second is not first
     assert np.allclose(np.array(second.bbox().center()), [0.5, 0.0, 0.0], atol=1e-5)
     assert os.path.basename(__file__) == "test_scene.py"
+
+
+def test09_keys_that_would_be_ignored_are_refused(tmp_path):
+    """'resolution'/'params' with a file source, and a relative path in a scene dict without
+    base_dir (which would otherwise resolve against the working directory), are errors."""
+    from diffenv.io import write_image
+    write_image(tmp_path / "sky.exr", np.ones((4, 8, 3), np.float32))
+    base = {"camera": {}, "objects": [{"shape": "sphere", "material": "mirror"}]}
+    with pytest.raises(SceneError, match=r"environment.resolution.*only a 'pattern' source"):
+        scene_from_dict({**base, "environment": {"type": "latlong", "file": "sky.exr",
+                                                 "resolution": 64}}, base_dir=tmp_path)
+    with pytest.raises(SceneError, match=r"relative path 'sky.exr' needs base_dir"):
+        scene_from_dict({**base, "environment": {"type": "latlong", "file": "sky.exr"}})
+    scene = scene_from_dict({**base, "environment": {"type": "latlong", "file": "sky.exr"}},
+                            base_dir=tmp_path)
+    assert scene.environment.shape == (4, 8, 3)
+
+
+def test10_sphere_map_pattern_stays_in_the_world():
+    """A procedural sky baked into a sphere map with to_eye shows the sun in its *world*
+    direction: looking the map up towards the world sun direction finds the sun."""
+    import mitsuba as mi
+    sun = np.array([1.0, 0.3, 0.0]) / np.linalg.norm([1.0, 0.3, 0.0])
+    c, s = 0.0, 1.0                                 # to_eye = rotation by 90° about y
+    to_eye = [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+    scene = scene_from_dict({"camera": {}, "objects": [],
+                             "environment": {"type": "sphere", "pattern": "sky",
+                                             "resolution": 128, "to_eye": to_eye,
+                                             "params": {"sun_direction": list(sun)}}})
+    towards_sun = np.array(scene.environment.lookup(mi.Vector3f(*map(float, sun))))
+    away = np.array(scene.environment.lookup(mi.Vector3f(*map(float, -sun))))
+    # the sun is ~10^4 brighter than the sky (procedural.Sky's defaults)
+    assert towards_sun.max() > 100 * away.max(), (towards_sun, away)
+
+
+def test11_mirrored_sphere_uses_mitsuba_intersection():
+    """A sphere with a mirroring transform (negative scale) is not intersected in closed form
+    (Mitsuba flips its normals and uv), so both paths give the same glass image."""
+    from diffenv.render import analytic_shape, render
+    from diffenv.maps import LatLongMap
+    obj = SceneObject("sphere", Material("glass", ior=1.5), scale=-1.0)
+    assert not analytic_shape(obj)
+    assert analytic_shape(SceneObject("sphere", Material("glass", ior=1.5), scale=1.0))
+    env = LatLongMap(np.random.default_rng(0).random((8, 16, 3)).astype(np.float32))
+    scene = Scene([Camera(width=12, height=12)], [obj], environment=env)
+    auto = np.array(render(scene, jitter=False))
+    generic = np.array(render(scene, jitter=False, intersector="mitsuba"))
+    np.testing.assert_array_equal(auto, generic)

@@ -45,14 +45,20 @@ def rotation_matrix(owner: str, name: str, rotation) -> np.ndarray | None:
         rotation = np.array(rotation.matrix)[:3, :3]
     elif isinstance(rotation, mi.ScalarMatrix3f):
         rotation = np.array(rotation)
-    matrix = np.asarray(rotation, dtype=np.float64)
+    try:
+        matrix = np.asarray(rotation, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{owner}: {name} must be a 3x3 rotation, a 4x4 transform or an "
+                        f"mi.ScalarTransform4f, got {type(rotation).__name__}") from None
     if matrix.shape == (4, 4):
         matrix = matrix[:3, :3]
     if matrix.shape != (3, 3) or not np.all(np.isfinite(matrix)):
         raise ValueError(f"{owner}: {name} must be a finite 3x3 rotation (or 4x4 transform), "
                          f"got shape {list(matrix.shape)}")
     if not np.allclose(matrix @ matrix.T, np.eye(3), atol=1e-5) or np.linalg.det(matrix) < 0:
-        raise ValueError(f"{owner}: {name} must be a proper rotation (orthonormal, det +1)")
+        raise ValueError(f"{owner}: {name} must be a proper rotation (orthonormal, det +1), "
+                         f"got {np.round(matrix, 4).tolist()} (det {np.linalg.det(matrix):.4g}); "
+                         f"a rotate() axis must be a unit vector")
     if np.allclose(matrix, np.eye(3), atol=0, rtol=0):
         return None
     return matrix
@@ -62,10 +68,12 @@ def apply_rotation(matrix: np.ndarray | None, d: mi.Vector3f) -> mi.Vector3f:
     """``matrix @ d`` with the matrix baked in as literals (it is fixed per map)."""
     if matrix is None:
         return d
-    m = matrix.astype(np.float32)
-    return mi.Vector3f(m[0, 0] * d.x + m[0, 1] * d.y + m[0, 2] * d.z,
-                       m[1, 0] * d.x + m[1, 1] * d.y + m[1, 2] * d.z,
-                       m[2, 0] * d.x + m[2, 1] * d.y + m[2, 2] * d.z)
+    # Python floats, not numpy scalars: ``np.float32 * mi.Float`` would let numpy convert the
+    # Dr.Jit array (a host sync) and compute on the CPU.
+    m = [[float(x) for x in row] for row in matrix.astype(np.float32)]
+    return mi.Vector3f(m[0][0] * d.x + m[0][1] * d.y + m[0][2] * d.z,
+                       m[1][0] * d.x + m[1][1] * d.y + m[1][2] * d.z,
+                       m[2][0] * d.x + m[2][1] * d.y + m[2][2] * d.z)
 
 
 class EnvironmentMap:

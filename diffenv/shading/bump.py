@@ -248,8 +248,9 @@ class HeightMap(SurfacePerturbation):
         surface_gradient = dr.select(regular, surface_gradient, 0)
         # n − ∇_s d has unit normal component, so its norm is ≥ 1; unit_direction also avoids
         # overflow for huge gradients (texels far steeper than the surface is wide).
-        perturbed, _ = _sampling.unit_direction(n - surface_gradient)
-        return perturbed
+        perturbed, valid = _sampling.unit_direction(n - surface_gradient)
+        # a non-finite gradient (an overflowing or NaN height scale) keeps the surface normal
+        return dr.select(valid, perturbed, n)
 
 
 # ------------------------------------------------------------------------------------------
