@@ -118,6 +118,7 @@ import mitsuba as mi
 import numpy as np
 
 from .maps.base import apply_rotation
+from .shading.envlight import EnvironmentLight
 from .scene import (FAR_CLIP, MATERIALS, NEAR_CLIP, Camera, Scene, SceneError,
                     lit_by_environment, lit_by_lights)
 
@@ -475,8 +476,10 @@ def _lights_radiance(scene: Scene, si: mi.SurfaceInteraction3f, d: mi.Vector3f,
 #  Prefiltered environment lighting (module docstring, "Prefiltered lighting")
 # ------------------------------------------------------------------------------------------
 
-class EnvironmentLighting:
-    """What the renderer needs to light rough mirrors and environment-lit diffuse objects.
+class EnvironmentLighting(EnvironmentLight):
+    """The renderer's :class:`~diffenv.shading.envlight.EnvironmentLight`: only the parts the
+    scene uses, and the conductor Fresnel of Mitsuba's ``roughconductor`` with
+    ``material = "none"`` (a constant F = ``reflectance``).
 
     Attributes:
         prefiltered (PrefilteredCubeMap | None): the GGX chain (level 0 = the cube map, one
@@ -487,30 +490,14 @@ class EnvironmentLighting:
 
     def __init__(self, env, alphas: tuple, need_sh: bool,
                  cube_resolution: int = PREFILTER_CUBE_RESOLUTION):
-        from .maps import CubeMap
-        from .maps.prefilter import PrefilteredCubeMap, irradiance_sh
-        from .shading.envlight import DFGTable
-        self.prefiltered = None
-        self.sh = None
-        self.dfg = DFGTable.default()
-        if alphas:
-            # to_cube resamples in world directions, so the cube's frame is the world's.
-            cube = env if isinstance(env, CubeMap) else env.to_cube(int(cube_resolution))
-            self.prefiltered = PrefilteredCubeMap(cube, alphas)
-        if need_sh:
-            self.sh = irradiance_sh(env)
+        super().__init__(env, tuple(alphas), cube_resolution=int(cube_resolution),
+                         diffuse=need_sh)
 
     def specular(self, n: mi.Vector3f, v: mi.Vector3f, alpha, reflectance) -> mi.Color3f:
         """Split-sum GGX conductor radiance with the constant Fresnel F = ``reflectance``."""
-        from .shading.envlight import specular_split_sum
         # F₀ = 1 makes the DFG factor A + B, the single-scattering albedo; the constant
         # Fresnel (Mitsuba's material="none" with specular_reflectance) multiplies it.
-        return specular_split_sum(self.prefiltered, n, v, alpha, 1.0, self.dfg) * reflectance
-
-    def diffuse(self, n: mi.Vector3f, albedo) -> mi.Color3f:
-        """Lambertian radiance albedo/π · E(n) from the SH irradiance."""
-        from .shading.envlight import diffuse_irradiance
-        return diffuse_irradiance(self.sh, n, albedo)
+        return super().specular(n, v, alpha, 1.0) * reflectance
 
 
 _LIGHTING_CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()

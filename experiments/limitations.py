@@ -43,12 +43,14 @@ def object_mask(scene, camera: int = 0) -> np.ndarray:
     from diffenv.render import primary_rays
     cam = scene.camera(camera)
     rays = primary_rays(cam, 1, 0, jitter=False)
-    hit = scene.mitsuba_scene().ray_intersect(rays).is_valid()
+    hit = np.asarray(scene.mitsuba_scene().ray_intersect(rays).is_valid())
     if scene.reference.bump == "displaced" and scene.reference.environment == "distant" and \
             any(obj.bump is not None for obj in scene.objects):
         for part in build_scenes(scene, cam.sensor_dict()):    # shapes only: no room walls
-            hit |= part.ray_intersect(rays).is_valid()
-    return np.asarray(hit).reshape(int(cam.height), int(cam.width))
+            # one scene per kernel: Dr.Jit 1.5 fails to compile a kernel that traces two
+            # Mitsuba scenes ("invalid redefinition of function"), so combine on the host
+            hit = hit | np.asarray(part.ray_intersect(rays).is_valid())
+    return hit.reshape(int(cam.height), int(cam.width))
 
 
 def measure(scene, spp: int, camera: int = 0, diffenv_scene=None) -> dict:

@@ -243,19 +243,23 @@ class EnvironmentLight:
         resolutions: per-level face resolutions (see :func:`~diffenv.maps.prefilter.prefilter_ggx`).
         sh_resolution (int | None): quadrature grid of the SH projection (see
             :func:`~diffenv.maps.prefilter.irradiance_sh`).
+        diffuse (bool): also project the SH irradiance (False: no SH work at all; ``alphas``
+            empty: no GGX chain), so a renderer builds only what its scene uses.
     """
 
     def __init__(self, env: EnvironmentMap, alphas=DEFAULT_ALPHAS,
                  cube_resolution: int | None = None, resolutions=None,
-                 sh_resolution: int | None = None):
+                 sh_resolution: int | None = None, *, diffuse: bool = True):
         if not isinstance(env, EnvironmentMap):
             raise TypeError(f"EnvironmentLight(): env must be an EnvironmentMap, got "
                             f"{type(env).__name__}")
-        # to_cube resamples in world directions, so the cube's frame is the world frame.
-        cube = env if isinstance(env, CubeMap) else env.to_cube(cube_resolution or 64)
         self.env = env
-        self.prefiltered = PrefilteredCubeMap(cube, alphas, resolutions)
-        self.sh = irradiance_sh(env, sh_resolution)
+        self.prefiltered = None
+        if len(alphas):
+            # to_cube resamples in world directions, so the cube's frame is the world frame.
+            cube = env if isinstance(env, CubeMap) else env.to_cube(cube_resolution or 64)
+            self.prefiltered = PrefilteredCubeMap(cube, alphas, resolutions)
+        self.sh = irradiance_sh(env, sh_resolution) if diffuse else None
         self.dfg = DFGTable.default()
 
     def specular(self, n, v, alpha, f0) -> mi.Color3f:
