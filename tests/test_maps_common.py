@@ -49,3 +49,21 @@ def test02_rotated_lookup_is_one_lazy_kernel(kind, np_rng):
         dr.eval(color)
         launched = len(dr.kernel_history([dr.KernelType.JIT]))
     assert launched_before_eval == 0 and launched == 1, (launched_before_eval, launched)
+
+
+@pytest.mark.parametrize("kind", sorted(MAPS))
+def test03_conversions_stay_lazy(kind, np_rng):
+    """Converting a map records the resampling without running anything (no finiteness check
+    and host sync on library-derived data), so a fit can convert every iteration for free;
+    user data is still checked (NaN texels are refused)."""
+    env = MAPS[kind](np_rng)
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.kernel_history_clear()
+        converted = [env.to_cube(4), env.to_latlong(4), env.to_cylinder(4), env.to_sphere(4)]
+        launched = len(dr.kernel_history([dr.KernelType.JIT]))
+    assert launched == 0, f"{launched} kernels ran while converting"
+    assert all(np.all(np.isfinite(np.array(c.data))) for c in converted)
+    bad = np.array(env.data)
+    bad.flat[0] = np.nan
+    with pytest.raises(ValueError, match="must be finite"):
+        type(env)(mi.TensorXf(bad)) if kind != "sphere" else SphereMap(mi.TensorXf(bad))

@@ -113,12 +113,23 @@ class EnvironmentMap:
     @data.setter
     def data(self, value):
         owner = f"{type(self).__name__}"
-        check_finite = not isinstance(value, mi.TensorXf) or not hasattr(self, "_data")
+        check_finite = not isinstance(value, mi.TensorXf) or not (
+            hasattr(self, "_data") or getattr(self, "_derived_data", False))
         tensor = _sampling.as_tensor(f"{owner}.data", value, self.SHAPE_DOC, check_finite)
         shape = tuple(tensor.shape)
         self._check_shape(f"{owner}.data", shape)
         self.channels = _sampling.check_channels(f"{owner}.data", shape, self.SHAPE_DOC)
         self._data = tensor
+
+    @classmethod
+    def _derived(cls, data: mi.TensorXf, **kwargs):
+        """Wrap a tensor the library computed from already-validated maps (a conversion, a
+        prefiltered level): the shape is checked, the finiteness is not — that check is a
+        reduction and a host sync, which would otherwise run on every render of a fit."""
+        instance = cls.__new__(cls)
+        instance._derived_data = True
+        instance.__init__(data, **kwargs)
+        return instance
 
     @property
     def shape(self) -> tuple:
@@ -188,19 +199,21 @@ class EnvironmentMap:
         """Resample into a :class:`~diffenv.maps.cube.CubeMap` with faces of ``resolution``²."""
         from .cube import CubeMap
         n = _positive("to_cube()", "resolution", resolution)
-        return CubeMap(self._resample(CubeMap, (6, n, n, 3)), filter=filter or self.filter)
+        return CubeMap._derived(self._resample(CubeMap, (6, n, n, 3)),
+                                filter=filter or self.filter)
 
     def to_latlong(self, height: int, filter: str | None = None):
         """Resample into a :class:`~diffenv.maps.latlong.LatLongMap` of ``height × 2·height``."""
         from .latlong import LatLongMap
         h = _positive("to_latlong()", "height", height, minimum=2)
-        return LatLongMap(self._resample(LatLongMap, (h, 2 * h, 3)), filter=filter or self.filter)
+        return LatLongMap._derived(self._resample(LatLongMap, (h, 2 * h, 3)),
+                                   filter=filter or self.filter)
 
     def to_cylinder(self, height: int, filter: str | None = None):
         """Resample into a :class:`~diffenv.maps.cylinder.CylinderMap` of ``height × 2·height``."""
         from .cylinder import CylinderMap
         h = _positive("to_cylinder()", "height", height)
-        return CylinderMap(self._resample(CylinderMap, (h, 2 * h, 3)),
+        return CylinderMap._derived(self._resample(CylinderMap, (h, 2 * h, 3)),
                            filter=filter or self.filter)
 
     def to_sphere(self, resolution: int, to_eye=None, filter: str | None = None):
@@ -211,7 +224,7 @@ class EnvironmentMap:
         eye = rotation_matrix("to_sphere()", "to_eye", to_eye)
         to_world = None if eye is None else eye.T
         data = self._resample(SphereMap, (n, n, 3), to_world=to_world)
-        return SphereMap(data, to_eye=to_eye, filter=filter or self.filter)
+        return SphereMap._derived(data, to_eye=to_eye, filter=filter or self.filter)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(shape={list(self.shape)}, filter={self.filter!r})"

@@ -338,7 +338,7 @@ def downsample_cube(cube: CubeMap, resolution: int) -> CubeMap:
         data = mi.TensorXf(_flatten(total / omega_total, channels),
                            shape=(6, half, half, channels))
         n = half
-    return CubeMap(data, filter=cube.filter, to_world=cube._to_world)
+    return CubeMap._derived(data, filter=cube.filter, to_world=cube._to_world)
 
 
 # ------------------------------------------------------------------------------------------
@@ -395,7 +395,7 @@ def prefilter_ggx(cube: CubeMap, alphas: Sequence[float] = DEFAULT_ALPHAS,
             sources[m] = downsample_cube(cube, m)
         data = convolve_cube(sources[m], _positive_int(owner, "resolutions[k]", resolution),
                              alpha)
-        levels.append(CubeMap(data, filter="linear", to_world=cube._to_world))
+        levels.append(CubeMap._derived(data, filter="linear", to_world=cube._to_world))
     return levels
 
 
@@ -607,8 +607,8 @@ def irradiance_cube(env: EnvironmentMap, resolution: int = 16,
         target = source_resolution or min(env.resolution, 32)
         if target != env.resolution:
             source = downsample_cube(env, target) if env.resolution % target == 0 \
-                else CubeMap(env._resample(CubeMap, (6, target, target, env.channels)),
-                             to_world=env._to_world)
+                else CubeMap._derived(env._resample(CubeMap, (6, target, target, env.channels)),
+                                      to_world=env._to_world)
     elif isinstance(env, EnvironmentMap):
         m = _positive_int("irradiance_cube()", "source_resolution", source_resolution or 32)
         source = env.to_cube(m)      # resampled in world directions: world frame
@@ -616,7 +616,7 @@ def irradiance_cube(env: EnvironmentMap, resolution: int = 16,
         raise TypeError(f"irradiance_cube(): env must be an EnvironmentMap, got "
                         f"{type(env).__name__}")
     data = convolve_cube(source, resolution, alpha=None, scale=math.pi)
-    return CubeMap(data, filter="linear", to_world=source._to_world)
+    return CubeMap._derived(data, filter="linear", to_world=source._to_world)
 
 
 # ------------------------------------------------------------------------------------------
