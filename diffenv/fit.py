@@ -506,11 +506,12 @@ def _build_views(owner: str, scene, targets, loss: str) -> list[_View]:
         spec = item if isinstance(item, Target) else Target(item)
         what = f"targets[{index}]"
         camera = index if spec.camera is None else spec.camera
-        if isinstance(camera, bool) or not isinstance(camera, int) or \
+        if isinstance(camera, bool) or not isinstance(camera, (int, np.integer)) or \
                 not 0 <= camera < len(scene.cameras):
             raise ValueError(f"{owner}: {what} is for camera {camera!r}, but the scene has "
                              f"{len(scene.cameras)} camera(s) (indices 0..{len(scene.cameras) - 1});"
                              f" pass Target(image, camera=i) to map targets to cameras")
+        camera = int(camera)
         view = scene.cameras[camera]
         expected = (int(view.height), int(view.width), 3)
         image = _as_image(owner, what, spec.image)
@@ -877,7 +878,8 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         raise ValueError(f"{owner}: schedule must be one of {SCHEDULES} or a callable, "
                          f"got {schedule!r}")
     for name, beta in (("beta_1", beta_1), ("beta_2", beta_2)):
-        if not isinstance(beta, (int, float)) or not 0 <= beta < 1:
+        if isinstance(beta, bool) or not isinstance(beta, (int, float, np.integer, np.floating)) \
+                or not 0 <= beta < 1:
             raise ValueError(f"{owner}: {name} must be in [0, 1), got {beta!r}")
     if resume and output_dir is None:
         raise ValueError(f"{owner}: resume=True needs output_dir (where checkpoint.npz is)")

@@ -589,6 +589,8 @@ def bricks(resolution=256, rows: int = 8, columns: int = 4, mortar: float = 0.1,
     rows = _integer(owner, "rows", rows, 1)
     columns = _integer(owner, "columns", columns, 1)
     mortar = _number(owner, "mortar", mortar, 0.0, 0.5)
+    if mortar >= 0.5:      # the docstring's [0, 0.5): at 0.5 the joints would fill every brick
+        raise ValueError(f"{owner}: mortar must be in [0, 0.5), got {mortar!r}")
     bevel = _number(owner, "bevel", bevel, 0.0, 0.5, low_open=True)
     depth = _number(owner, "depth", depth)
     u, v = _texel_uv(height, width)
