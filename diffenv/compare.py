@@ -319,7 +319,7 @@ def plot_error_vs_time(result: CompareResult, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .io import atomic_path
+    from .io import write_figure
     fig, ax = plt.subplots(figsize=(6, 4.2))
     for renderer, style in (("mitsuba", "o-"), ("diffenv", "s-")):
         points = [m for m in result.measurements if m.renderer == renderer and not m.variant]
@@ -343,10 +343,7 @@ def plot_error_vs_time(result: CompareResult, path: Path) -> None:
     ax.set_title(f"{result.scene}: error vs time (labels: spp)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    with atomic_path(path) as temp:
-        fig.savefig(temp, dpi=120, format="png")
-    plt.close(fig)
+    write_figure(path, fig, dpi=120)
 
 
 def write_outputs(result: CompareResult, out_dir: Path, images: dict, truth: np.ndarray

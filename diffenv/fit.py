@@ -100,12 +100,11 @@ at the end, and when the fit is interrupted (Ctrl-C: the ``finally`` clause save
 from __future__ import annotations
 
 import csv
-import dataclasses
 import hashlib
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -718,7 +717,7 @@ def _write_plot(path: Path, history: dict) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .io import atomic_path
+    from .io import write_figure
     iterations = np.arange(1, len(history["loss"]) + 1)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for axis, x, label in ((axes[0], iterations, "iteration"),
@@ -732,10 +731,7 @@ def _write_plot(path: Path, history: dict) -> None:
         axis.set_xlabel(label)
         axis.set_ylabel("loss")
         axis.grid(True, alpha=0.3)
-    fig.tight_layout()
-    with atomic_path(path) as temp:
-        fig.savefig(temp, dpi=100, format="png")
-    plt.close(fig)
+    write_figure(path, fig, dpi=100)
 
 
 def _write_csv(path: Path, history: dict) -> None:

@@ -41,7 +41,7 @@ import numpy as np
 from .errors import ImageError
 
 __all__ = ["read_image", "write_image", "srgb_to_linear", "linear_to_srgb",
-           "atomic_write", "atomic_path", "write_json_atomic", "IMAGE_FORMATS"]
+           "atomic_write", "atomic_path", "write_json_atomic", "write_figure", "IMAGE_FORMATS"]
 
 #: File extensions read_image and write_image accept, by format.
 IMAGE_FORMATS = {".exr": "exr", ".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg"}
@@ -193,6 +193,16 @@ def write_json_atomic(path, obj, indent: int | None = 2) -> None:
     text = json.dumps(obj, indent=indent, default=_json_default) + "\n"
     with atomic_write(path) as stream:
         stream.write(text)
+
+
+def write_figure(path, fig, dpi: int = 120) -> None:
+    """Lay out a matplotlib figure, write it as PNG atomically, and close it (plots of the
+    experiments, ``compare`` and ``fit``)."""
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    with atomic_path(path) as temp:
+        fig.savefig(temp, dpi=dpi, format="png")
+    plt.close(fig)
 
 
 # ------------------------------------------------------------------------------------------

@@ -426,16 +426,13 @@ def _environment(scene: Scene, d: mi.Vector3f, active: mi.Bool) -> mi.Color3f:
     # Every direction reaching here is a unit vector by construction (camera rays and
     # reflections/refractions of unit vectors about unit normals), so the lookup can skip
     # its length-robust normalisation.
-    radiance = scene.environment.lookup(d, active, assume_unit=True)
-    if scene.environment_scale != 1.0:
-        radiance = radiance * float(scene.environment_scale)
-    return radiance
+    return _scaled(scene, scene.environment.lookup(d, active, assume_unit=True))
 
 
 def _lights_radiance(scene: Scene, si: mi.SurfaceInteraction3f, d: mi.Vector3f,
                      n: mi.Vector3f, objects: list, masks: list, rotation) -> mi.Color3f:
     """Lambert + normalised modified Phong under the scene's lights (no shadows)."""
-    facing = dr.select(dr.dot(d, n) < 0, n, -n)      # two-sided: toward the viewer
+    facing = _toward_viewer(d, n)
     to_eye = -d
     albedo = _per_lane([tuple(o.material.color) for o in objects], masks, mi.Color3f)
     phong = [o for o in objects if o.material.kind == "phong"
@@ -550,6 +547,11 @@ def environment_lighting(env, alphas=(), need_sh: bool = False,
     while len(_LIGHTING_CACHE) > LIGHTING_CACHE_SIZE:
         _LIGHTING_CACHE.popitem(last=False)
     return lighting
+
+
+def _toward_viewer(d: mi.Vector3f, n: mi.Vector3f) -> mi.Vector3f:
+    """The normal turned toward the viewer (two-sided diffuse/phong shading)."""
+    return dr.select(dr.dot(d, n) < 0, n, -n)
 
 
 def _scaled(scene: Scene, radiance: mi.Color3f) -> mi.Color3f:
@@ -731,7 +733,7 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
                 shade = dr.select(_any([m for o, m in zip(objects, masks)
                                         if lit_by_lights(o.material)]), shade, 0.0)
         if lighting is not None and env_lit_pairs:
-            facing = dr.select(dr.dot(d, n) < 0, n, -n)      # two-sided, as the light model
+            facing = _toward_viewer(d, n)                     # two-sided, as the light model
             env_masks = [m for _, m in env_lit_pairs]
             albedo = _per_lane([tuple(o.material.color) for o, _ in env_lit_pairs], env_masks,
                                mi.Color3f)

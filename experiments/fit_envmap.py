@@ -53,7 +53,7 @@ import numpy as np
 
 from diffenv import procedural
 from diffenv.fit import decorrelated, fit, texel_coverage
-from diffenv.io import atomic_path, atomic_write, write_image
+from diffenv.io import atomic_write, write_figure, write_image
 from diffenv.maps import CubeMap, LatLongMap
 from diffenv.reference import reference
 from diffenv.render import render
@@ -117,10 +117,7 @@ def save_plot(path, draw):
     draw(axes)
     for axis in axes:
         axis.grid(True, alpha=0.3)
-    fig.tight_layout()
-    with atomic_path(path) as temp:
-        fig.savefig(temp, dpi=100, format="png")
-    plt.close(fig)
+    write_figure(path, fig, dpi=100)
 
 
 def write_text(path, text):

@@ -83,7 +83,7 @@ def write(out_dir: Path, stem: str, rows: list[dict], x: str, title: str, groups
     import matplotlib.ticker
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from diffenv.io import atomic_path, atomic_write
+    from diffenv.io import atomic_write, write_figure
     out_dir.mkdir(parents=True, exist_ok=True)
     with atomic_write(out_dir / f"{stem}.csv", newline="") as stream:
         writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
@@ -112,10 +112,7 @@ def write(out_dir: Path, stem: str, rows: list[dict], x: str, title: str, groups
     ax.grid(True, which="both", alpha=0.3)
     if groups:
         ax.legend()
-    fig.tight_layout()
-    with atomic_path(out_dir / f"{stem}.png") as temp:
-        fig.savefig(temp, dpi=120, format="png")
-    plt.close(fig)
+    write_figure(out_dir / f"{stem}.png", fig, dpi=120)
 
 
 # ------------------------------------------------------------------------------------------

@@ -72,7 +72,7 @@ import numpy as np
 from diffenv import procedural
 from diffenv.compare import RELMSE_EPSILON, compare, equal_error_speedup
 from diffenv.fit import fit, texel_coverage
-from diffenv.io import atomic_path, atomic_write, write_json_atomic
+from diffenv.io import atomic_write, write_figure, write_json_atomic
 from diffenv.maps import CubeMap
 from diffenv.reference import reference
 from diffenv.render import clear_lighting_cache, render
@@ -306,10 +306,7 @@ def plot_compare(rows: list, path: Path) -> None:
         axis.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("relative MSE")
     axes[0][0].legend(fontsize=6)
-    fig.tight_layout()
-    with atomic_path(path) as temp:
-        fig.savefig(temp, dpi=110, format="png")
-    plt.close(fig)
+    write_figure(path, fig, dpi=110)
 
 
 def compare_json(rows: list) -> list[dict]:
@@ -461,10 +458,7 @@ def plot_fit(results: dict, path: Path) -> None:
         axis.grid(True, which="both", alpha=0.3)
     axes[0][0].set_ylabel("PSNR of the seen texels (dB)")
     axes[0][0].legend(fontsize=7)
-    fig.tight_layout()
-    with atomic_path(path) as temp:
-        fig.savefig(temp, dpi=120, format="png")
-    plt.close(fig)
+    write_figure(path, fig, dpi=120)
 
 
 # ------------------------------------------------------------------------------------------

@@ -57,7 +57,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import _sampling
-from .base import EnvironmentMap, apply_rotation
+from .base import EnvironmentMap, _positive, apply_rotation
 from .cube import CubeMap
 
 #: Default GGX α of the levels after level 0 (α = 0, the map): roughness √α = ¼, ½, ¾, 1.
@@ -106,7 +106,7 @@ def cube_texel_solid_angles(resolution: int) -> mi.Float:
         [x0, x1] × [y0, y1] is A(x1, y1) − A(x0, y1) − A(x1, y0) + A(x0, y0) with
         A(x, y) = atan2(xy, √(x² + y² + 1)) (the projected-rectangle formula).
     """
-    n = _positive_int("cube_texel_solid_angles()", "resolution", resolution)
+    n = _positive("cube_texel_solid_angles()", "resolution", resolution)
     index = dr.arange(mi.UInt32, 6 * n * n)
     within = index % (n * n)
     row, col = within // n, within % n
@@ -166,7 +166,7 @@ def lobe_weights(direction, source_resolution: int, alpha: float | None) -> mi.F
         mi.Float: 6·N² weights in storage order.
     """
     owner = "lobe_weights()"
-    n = _positive_int(owner, "source_resolution", source_resolution)
+    n = _positive(owner, "source_resolution", source_resolution)
     kind = "cosine" if alpha is None else "ggx"
     if alpha is not None:
         alpha = _check_alpha(owner, "alpha", alpha)
@@ -290,7 +290,7 @@ def convolve_cube(source: CubeMap, resolution: int, alpha: float | None = None,
     owner = "convolve_cube()"
     if not isinstance(source, CubeMap):
         raise TypeError(f"{owner}: source must be a CubeMap, got {type(source).__name__}")
-    n = _positive_int(owner, "resolution", resolution)
+    n = _positive(owner, "resolution", resolution)
     kind = "cosine" if alpha is None else "ggx"
     if alpha is not None:
         alpha = _check_alpha(owner, "alpha", alpha)
@@ -314,7 +314,7 @@ def downsample_cube(cube: CubeMap, resolution: int) -> CubeMap:
         resolution (int): target M; N must be M times a power of two.
     """
     owner = "downsample_cube()"
-    m = _positive_int(owner, "resolution", resolution)
+    m = _positive(owner, "resolution", resolution)
     n, channels = cube.resolution, cube.channels
     factor = n // m
     if n % m or factor & (factor - 1):
@@ -393,7 +393,7 @@ def prefilter_ggx(cube: CubeMap, alphas: Sequence[float] = DEFAULT_ALPHAS,
         m = _source_resolution(alpha, cube.resolution)
         if m not in sources:
             sources[m] = downsample_cube(cube, m)
-        data = convolve_cube(sources[m], _positive_int(owner, "resolutions[k]", resolution),
+        data = convolve_cube(sources[m], _positive(owner, "resolutions[k]", resolution),
                              alpha)
         levels.append(CubeMap._derived(data, filter="linear", to_world=cube._to_world))
     return levels
@@ -525,7 +525,7 @@ def _quadrature_grid(env: EnvironmentMap, resolution: int | None
         else:
             # Oversample the source: a [H, ...] map has ~2H² texels, a cube grid 6N².
             resolution = int(min(max(16, env.shape[0]), 256))
-    n = _positive_int(owner, "resolution", resolution)
+    n = _positive(owner, "resolution", resolution)
     local = _texel_centres(n)
     return apply_rotation(env._to_world, local), cube_texel_solid_angles(n), n
 
@@ -610,7 +610,7 @@ def irradiance_cube(env: EnvironmentMap, resolution: int = 16,
                 else CubeMap._derived(env._resample(CubeMap, (6, target, target, env.channels)),
                                       to_world=env._to_world)
     elif isinstance(env, EnvironmentMap):
-        m = _positive_int("irradiance_cube()", "source_resolution", source_resolution or 32)
+        m = _positive("irradiance_cube()", "source_resolution", source_resolution or 32)
         source = env.to_cube(m)      # resampled in world directions: world frame
     else:
         raise TypeError(f"irradiance_cube(): env must be an EnvironmentMap, got "
@@ -622,12 +622,6 @@ def irradiance_cube(env: EnvironmentMap, resolution: int = 16,
 # ------------------------------------------------------------------------------------------
 #  Validation helpers
 # ------------------------------------------------------------------------------------------
-
-def _positive_int(owner: str, name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{owner}: {name} must be a positive integer, got {value!r}")
-    return int(value)
-
 
 def _check_alpha(owner: str, name: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
