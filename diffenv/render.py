@@ -61,7 +61,8 @@ Prefiltered lighting (rough_mirror, environment-lit diffuse)
 -----------------------------------------------------------
 Built from ``scene.environment`` once per render call, only when the scene needs it:
 the GGX chain only with rough mirrors, with one level at each distinct α of the scene (so the
-lookup reads a level exactly and never blends between roughnesses), and the 9 SH coefficients
+lookup reads its level, blending in a neighbour only through float32 rounding of √α — a
+weight of ~1e-7), and the 9 SH coefficients
 only with environment-lit diffuse objects. A :class:`~diffenv.maps.CubeMap` is prefiltered
 as is; any other map is first resampled to a cube of :data:`PREFILTER_CUBE_RESOLUTION` faces
 (differentiably). Everything is differentiable: gradients reach the base environment texels
