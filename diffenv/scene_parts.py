@@ -59,6 +59,12 @@ ALPHA_RANGE = (0.0, 1.0)
 #: 180 (``tan(fov / 2)`` is infinite there) and 0 has no pixels.
 FOV_RANGE = (0, 180)
 SHAPES = ("sphere", "cube", "rectangle", "disk", "cylinder", "mesh")
+#: Closed convex shapes (under any affine transform): a direction below the geometric tangent
+#: plane enters the object.
+CLOSED_CONVEX_SHAPES = ("sphere", "cube")
+#: Shapes no ray leaving their surface can meet again: the closed convex ones and the planar
+#: ones (an affine image of a convex or planar shape is convex or planar).
+CONVEX_SHAPES = CLOSED_CONVEX_SHAPES + ("rectangle", "disk")
 MESH_EXTENSIONS = {".obj": "obj", ".ply": "ply"}
 LIGHTS = ("point", "directional")
 #: ``Reference.environment``: an environment at infinity, or the walls of a finite room.

@@ -112,9 +112,11 @@ def test03_gradients_through_a_bounce_match_fd():
 
 def test04_bounces_setting_and_validation(tmp_path, capsys):
     """``bounces`` (top level, default 8), ``render(bounces=)`` and ``--bounces``; the
-    reference's max_depth defaults to bounces + 1; values below 1 are refused naming the key."""
+    reference's max_depth defaults to bounces + 1 (2 for a lone convex opaque object: see
+    test05); values below 1 are refused naming the key."""
     assert Scene([], []).bounces == 8
-    scene = scene_from_dict({"bounces": 3, "objects": [{"shape": "sphere", "material": "mirror"}]})
+    two = [{"shape": "sphere", "material": "mirror", "translate": [x, 0, 0]} for x in (-1, 1)]
+    scene = scene_from_dict({"bounces": 3, "objects": two})
     assert scene.bounces == 3 and max_depth(scene) == 4
     scene.reference = Reference(max_depth=20)
     assert max_depth(scene) == 20
@@ -151,3 +153,23 @@ def test05_mirrors_are_two_sided_in_both_renderers():
     ours = np.array(render(scene, spp=16))
     inner = ours.mean(axis=-1) > 0.2            # pixels diffenv shows lit
     assert inner.mean() > 0.2 and theirs.mean(axis=-1)[inner].mean() > 0.2
+
+
+@pytest.mark.parametrize("objects, bump, reference, depth", [
+    ([("sphere", "diffuse")], True, {}, 2),             # closed convex: nothing to meet again
+    ([("cube", "mirror")], False, {}, 2),
+    ([("rectangle", "rough_mirror")], True, {}, 2),      # planar
+    ([("sphere", "glass")], False, {}, 9),               # paths go through it
+    ([("cylinder", "mirror")], False, {}, 9),            # open: its inside is met again
+    ([("sphere", "diffuse")], True, {"bump": "displaced"}, 9),   # a displaced mesh
+    ([("sphere", "mirror"), ("cube", "mirror")], False, {}, 9),  # they reflect each other
+    ([("sphere", "diffuse")], False, {"max_depth": 5}, 5),       # the key always wins
+])
+def test05_reference_depth_of_a_lone_convex_object(objects, bump, reference, depth):
+    """The reference's default max_depth is 2 when no light path can meet a second surface
+    (one opaque convex or planar object): a deeper path only follows a ray that went through
+    the closed surface (tests/test_unbiased.py: the light it leaks is Mitsuba's artefact)."""
+    heights = HeightMap(np.zeros((4, 4), np.float32), scale=0.1) if bump else None
+    scene = Scene([Camera()], [SceneObject(shape, Material(kind), bump=heights)
+                               for shape, kind in objects], reference=Reference(**reference))
+    assert scene.bounces == 8 and max_depth(scene) == depth

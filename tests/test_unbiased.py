@@ -7,6 +7,7 @@ before the unbiased estimator existed (tests/data/prefiltered_images.npz), the s
 ``dr.freeze``: a replay equals an unfrozen render bitwise and reads the current inputs.
 """
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from diffenv import reference as ref
 from diffenv.errors import SceneError
 from diffenv.maps import CubeMap, LatLongMap
 from diffenv.render import frozen, render
+from diffenv.reference.mitsuba_scene import max_depth
 from diffenv.render.sampled import prepare_sampled_lighting
 from diffenv.scene import Camera, Material, Scene, SceneObject
 from diffenv.scene_toml import load_scene, scene_from_dict
@@ -83,11 +85,7 @@ def test_expectation_matches_mitsuba_under_the_sun(sky, kind):
     A 1 % error in the estimate fails it."""
     material, bumped = MATERIALS[kind]
     scene = _scene(sky, material, bump=_dimples() if bumped else None)
-    runs, spp = 32, 128
-    mitsuba = ref.build_scenes(scene, scene.camera(0).sensor_dict(spp))
-    ours = np.stack([np.asarray(render(scene, spp=spp, seed=s)) for s in range(runs)])
-    theirs = np.stack([ref.render_parts(mitsuba, spp, seed=1000 + s) for s in range(runs)])
-    ours, theirs = ours.astype(np.float64), theirs.astype(np.float64)
+    ours, theirs = _runs(scene)
     p_pixels, tests = _p_value(ours, theirs)
     sidak = 1 - (1 - ALPHA) ** (1 / tests)
     assert p_pixels > sidak, (p_pixels, sidak)
@@ -95,6 +93,38 @@ def test_expectation_matches_mitsuba_under_the_sun(sky, kind):
                          theirs.mean(axis=(1, 2, 3))[:, None, None, None])
     assert p_mean > ALPHA
     assert ours.mean() > 0.5       # lit: the test compares something
+
+
+def _runs(scene, runs=32, spp=128):
+    """``runs`` renders of ``spp`` by diffenv and by the scene's reference, float64."""
+    mitsuba = ref.build_scenes(scene, scene.camera(0).sensor_dict(spp))
+    ours = np.stack([np.asarray(render(scene, spp=spp, seed=s)) for s in range(runs)])
+    theirs = np.stack([ref.render_parts(mitsuba, spp, seed=1000 + s) for s in range(runs)])
+    return ours.astype(np.float64), theirs.astype(np.float64)
+
+
+@pytest.mark.slow
+def test_a_closed_bump_mapped_sphere_leaks_no_light_into_its_reference():
+    """Steep bumps on a lone sphere with the default ``bounces``: the reference path tracer
+    stops at max_depth 2, where it agrees with the estimator (same test as above). At
+    max_depth 9 Mitsuba's ``bumpmap`` lets rays through the closed surface where the bumped
+    normal leans past the geometric one, and light leaks in and out: the same test fails
+    (seeded: p ≈ 1e-8 against a Šidák bound of ~1e-6), which is why the default is 2."""
+    env = procedural.bake(LatLongMap, (32, 64, 3),
+                          procedural.Sky(sun_direction=SUN, sun_angular_radius=6.0))
+    bump = HeightMap(procedural.dimples(64, count=60, radius=0.08, seed=3).astype(np.float32),
+                     scale=0.1)
+    material = Material("diffuse", color=(0.7, 0.6, 0.5), lit_by="environment")
+    camera = Camera(origin=(0.0, 0.0, 4.0), fov=30.0, width=16, height=16)
+    scene = Scene([camera], [SceneObject("sphere", material, bump=bump)], environment=env)
+    assert scene.bounces == 8 and max_depth(scene) == 2
+    ours, theirs = _runs(scene)
+    p_pixels, tests = _p_value(ours, theirs)
+    sidak = 1 - (1 - ALPHA) ** (1 / tests)
+    assert p_pixels > sidak, (p_pixels, sidak)
+    scene.reference = dataclasses.replace(scene.reference, max_depth=9)
+    _, leaking = _runs(scene)
+    assert _p_value(ours, leaking)[0] < sidak
 
 
 @pytest.mark.parametrize("kind", ["rough_mirror", "diffuse"])
@@ -205,7 +235,7 @@ def test_frozen_renders_equal_unfrozen_ones(name):
         camera.width = camera.height = 12
     frozen.clear_frozen()
     images = [np.asarray(render(scene, spp=2, seed=s)) for s in (1, 2, 3, 1)]
-    assert frozen._FROZEN.n_recordings >= 1        # the second call recorded, others replayed
+    assert frozen.recordings() >= 1        # the second call recorded, others replayed
     for seed, image in zip((1, 2, 3, 1), images):
         assert np.array_equal(image, _unfrozen(scene, spp=2, seed=seed)), seed
     assert not np.array_equal(images[0], images[1])
@@ -216,7 +246,7 @@ def test_frozen_replay_reads_new_inputs_and_retraces_on_new_plans(np_rng, sky):
     frozen.clear_frozen()
     for _ in range(3):
         render(scene, spp=2, seed=0)
-    count = frozen._FROZEN.n_recordings
+    count = frozen.recordings()
     assert count == 1          # recorded once, replayed since
     # a new sky of the same shape: the same plan, and the image is the new sky's
     scene.environment = LatLongMap(np.asarray(sky.data) * np.float32(0.5))

@@ -3,8 +3,8 @@
 References live in ``$DIFFENV_CACHE`` (else ``$XDG_CACHE_HOME/diffenv/references``, else
 ``~/.cache/diffenv/references``), never in the working directory, as ``<key>.npy`` written
 atomically. The key hashes the scene's content (its source text, every dataclass field, every
-map tensor's bytes and every mesh file's bytes), spp, seed, camera, the Mitsuba variant and
-version, the Dr.Jit version, the pass size and :data:`FORMAT_VERSION`.
+map tensor's bytes and every mesh file's bytes), spp, seed, camera, the path depth, the Mitsuba
+variant and version, the Dr.Jit version, the pass size and :data:`FORMAT_VERSION`.
 """
 
 from __future__ import annotations
@@ -20,13 +20,16 @@ import mitsuba as mi
 import numpy as np
 
 from ..maps import EnvironmentMap
+from .mitsuba_scene import max_depth
 from .passes import MAX_LANES_PER_PASS
 
 __all__ = ["FORMAT_VERSION", "cache_dir", "scene_digest", "cache_key", "cache_path",
            "save_npy"]
 
 #: Bump whenever the scene translation changes, so stale cached references are not reused.
-FORMAT_VERSION = 5      # 4: mirrors two-sided, max_depth = bounces + 1, proxy rooms; 5: exact map emitter
+# 4: mirrors two-sided, max_depth = bounces + 1, proxy rooms; 5: exact map emitter;
+# 6: max_depth 2 for a lone convex opaque object, and the path depth in the key
+FORMAT_VERSION = 6
 
 
 def cache_dir() -> Path:
@@ -100,7 +103,8 @@ def cache_key(scene, spp: int, seed: int, camera: int) -> str:
     """The cache key of a reference render (hex SHA-256)."""
     h = hashlib.sha256()
     h.update(json.dumps({"scene": scene_digest(scene), "spp": int(spp), "seed": int(seed),
-                         "camera": int(camera), "mitsuba": mi.__version__,
+                         "camera": int(camera), "max_depth": max_depth(scene),
+                         "mitsuba": mi.__version__,
                          "variant": mi.variant(),
                          "drjit": dr.__version__, "format": FORMAT_VERSION,
                          "lanes": MAX_LANES_PER_PASS}, sort_keys=True).encode())

@@ -29,6 +29,7 @@ from .. import _checks
 from ..maps import CubeMap, LatLongMap
 from ..maps.latlong import mitsuba_texels
 from ..scene import REFERENCE_BUMPS, REFERENCE_ENVIRONMENTS, lit_by_environment, lit_by_lights
+from ..scene_parts import CONVEX_SHAPES
 from ..shading import HeightMap
 from .displacement import displaced_mesh
 from .map_emitter import map_emitter
@@ -369,9 +370,28 @@ def light_dict(light) -> dict:
 
 def max_depth(scene) -> int:
     """The path tracer's ``max_depth``: ``[reference] max_depth``, by default the scene's
-    ``bounces + 1`` (a path of ``bounces`` surface hits and the segment that leaves the last)."""
+    ``bounces + 1`` (a path of ``bounces`` surface hits and the segment that leaves the last),
+    or 2 when no path can meet a second surface (:func:`single_hit_scene`)."""
     depth = scene.reference.max_depth
-    return int(scene.bounces) + 1 if depth is None else int(depth)
+    if depth is not None:
+        return int(depth)
+    return 2 if single_hit_scene(scene) else int(scene.bounces) + 1
+
+
+def single_hit_scene(scene) -> bool:
+    """Whether every light path of the reference meets one surface at most: one opaque object
+    of a convex or planar shape (its reference geometry: a displaced bump is a mesh).
+
+    A longer path then only follows a ray that re-enters the object, and the light it brings
+    back is an artefact: with a bump or normal map, Mitsuba's ``bumpmap`` lets a ray through
+    the closed surface wherever the shading normal leans past the geometric one (two-sided
+    BSDFs scatter it to the other side), so light leaks into a closed sphere and out again
+    (docs/conventions.md §5.4)."""
+    if len(scene.objects) != 1:
+        return False
+    (obj,) = scene.objects
+    displaced = obj.bump is not None and scene.reference.bump == "displaced"
+    return obj.shape in CONVEX_SHAPES and obj.material.kind != "glass" and not displaced
 
 
 def check_reference_options(scene) -> None:

@@ -38,14 +38,13 @@ import numpy as np
 from .. import _checks
 from ..maps.frames import apply_rotation
 from ..scene import Scene
+from ..scene_parts import CONVEX_SHAPES
 
 __all__ = ["INTERSECTORS", "Hits", "analytic_shape", "convex_shape", "uses_closed_form",
            "trace"]
 
 #: Values of ``render(intersector=...)``.
 INTERSECTORS = ("auto", "mitsuba", "analytic")
-#: Shapes no ray leaving their surface outward can meet again (module docstring).
-CONVEX_SHAPES = ("sphere", "cube", "rectangle", "disk")
 #: Relative tolerance on a sphere transform's column norms and orthogonality: beyond it the
 #: transform is not a similarity and the sphere goes through Mitsuba (which assumes one).
 _SIMILARITY_RTOL = 1e-6

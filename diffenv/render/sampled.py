@@ -28,6 +28,7 @@ from ..sampling.cache import bright_sampler, environment_radiance
 from ..sampling.estimator import diffuse_unbiased, specular_unbiased
 from ..sampling.texels import Radiance
 from ..scene import Scene, lit_by_environment
+from ..scene_parts import CLOSED_CONVEX_SHAPES
 from .conditional import symbolic_code_allowed
 from .shade import (Group, Surface, shade_diffuse_phong, shade_glass, shade_mirror)
 
@@ -90,10 +91,6 @@ def _pairs(surface: Surface, splits: int):
     return sequence.pair
 
 
-#: Closed convex shapes: a direction below the geometric tangent plane re-enters the object.
-CLOSED_CONVEX = ("sphere", "cube")
-
-
 def _visibility(surface: Surface, group: Group):
     """``d -> mi.Bool``: the directions whose environment reaches a bump-mapped lane; None
     without bump maps (the shading normal's own cosine is then the whole rule).
@@ -108,7 +105,7 @@ def _visibility(surface: Surface, group: Group):
     bumped_objects = _objects(group, lambda o: o.bump is not None)
     if not len(bumped_objects):
         return None
-    closed = _objects(bumped_objects, lambda o: o.shape in CLOSED_CONVEX)
+    closed = _objects(bumped_objects, lambda o: o.shape in CLOSED_CONVEX_SHAPES)
     # the lane masks once, here: visible() is traced again for every technique and split
     closed_lanes = closed.mask if len(closed) else None
     other_lanes = ~bumped_objects.mask if len(bumped_objects) < len(group) else None
