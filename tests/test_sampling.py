@@ -696,6 +696,46 @@ def test_furnace_diffuse_horizon_and_one_sidedness(np_rng, big_sun):
 
 
 @pytest.mark.parametrize("kind", ["specular", "diffuse"])
+def test_fewer_light_samples_than_splits_stay_unbiased(big_sun, kind):
+    """``light_samples`` < ``splits`` (the weights count each technique's samples): under the
+    sun the mean equals that of one light sample per BSDF sample (5σ of both, 64 groups of
+    pixels each), and a constant environment gives its exact reflected radiance."""
+    sunlit = procedural.bake(CubeMap, (6, 16, 16, 3), big_sun)
+    lights = (BrightSampler(sunlit),)
+    sun = mi.Vector3f(*[float(c) for c in np.asarray(SUN) / np.linalg.norm(SUN)])
+    # the normal halfway between the sun and +z, the view mirrored: the highlight is in the lobe
+    n = dr.normalize(sun + mi.Vector3f(0, 0, 1))
+    v = dr.normalize(2 * dr.dot(n, sun) * n - sun + mi.Vector3f(0.05, 0, 0))
+
+    def shade(env, light_samples):
+        pairs = _split_pairs(1 << 14, splits=4)
+        if kind == "specular":
+            return specular_unbiased(env, lights, n, v, 0.1, 1.0, pairs, splits=4,
+                                     light_samples=light_samples).y
+        return diffuse_unbiased(env, lights, n, 1.0, pairs, splits=4,
+                                light_samples=light_samples).y
+    reference, ref_error = _mean_and_error(np.array(shade(sunlit, 4)))
+    for light_samples in (1, 2):
+        mean, error = _mean_and_error(np.array(shade(sunlit, light_samples)))
+        assert abs(mean - reference) < 5 * math.hypot(error, ref_error), (light_samples, mean,
+                                                                           reference)
+    constant = CubeMap(np.full((6, 4, 4, 3), 2.0, np.float32))
+    cos_v = float(dr.dot(n, v)[0])
+    expected = 2.0 * (directional_albedo(cos_v, 0.1) if kind == "specular" else 1.0)
+    mean, error = _mean_and_error(np.array(shade(constant, 1)))
+    assert abs(mean - expected) < 5 * error + 1e-5, (mean, expected, error)
+    with pytest.raises(ValueError, match="light_samples must be at most splits"):
+        diffuse_unbiased(constant, lights, n, 1.0, _split_pairs(64, 2), splits=2,
+                         light_samples=3)
+
+
+def _split_pairs(count, splits, per_pixel=256, seed=0):
+    """:func:`_pairs` with ``splits`` points per sample (pair(p, split))."""
+    lane = dr.arange(mi.UInt32, count)
+    return qmc.PixelSequence(lane // per_pixel, lane % per_pixel, per_pixel, seed, splits).pair
+
+
+@pytest.mark.parametrize("kind", ["specular", "diffuse"])
 def test_normal_gradient_matches_derivative_of_the_mean(big_sun, kind):
     """∂/∂θ of the mean estimate when n tilts by θ: AD (directions detached, f·cos attached)
     against central differences of the mean with common samples, the sun's technique on."""

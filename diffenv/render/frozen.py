@@ -7,14 +7,17 @@ that a later call with the same *plan* replays the recorded kernels with new inp
 What a recording may depend on, and how each is handled:
 
 * every Python value the body reads (camera, materials, spp, options, the sizes and flags of
-  the maps and of the lighting objects): :func:`fingerprint` walks the scene, the lighting
-  and the options (dataclasses, objects' attributes, containers) and turns them into a key;
-  a different key is a different recording;
-* every Dr.Jit array reachable from them (map texels, bump texels, sampler tables,
-  prefiltered levels): collected by the same walk and passed to the frozen function as
-  arguments, so a replay reads their current contents (an optimiser step, a new sky);
-* the seed: an argument (``mi.UInt32``), never a literal of the recording;
-* a Mitsuba scene (``ray_intersect``): an argument, which ``dr.freeze`` traverses.
+  the maps and of the lighting objects): :func:`fingerprint` turns them into the plan, a key;
+  each plan has a frozen function of its own (so many scenes are not "re-recordings");
+* every Dr.Jit array reachable from them (map texels, sampler tables, prefiltered levels):
+  collected by the same walk and passed as arguments, so a replay reads their current
+  contents; the seed is an argument too (``mi.UInt32``), and so is a Mitsuba scene.
+
+What must not happen to a recording: Python's cyclic garbage collector is paused while one is
+made (:func:`_recorded_call`: what it frees could abort the process), and
+``dr.flush_kernel_cache`` drops diffenv's recordings before the kernels they would run
+(:func:`_dropping_recordings_first`). A plan whose recording raised, or that was recorded
+:data:`RERECORDS` times, is traced from then on: the same image, without the replay's saving.
 
 Not frozen: calls whose arrays carry gradients (the AD graph is built by tracing), host-side
 assembly (``to_numpy``) and progress bars; and a plan's first call, so one-off renders (an
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import gc
 import hashlib
 import types
 import weakref
@@ -37,17 +41,24 @@ import numpy as np
 
 from .conditional import plain_shading_requested, skipping_inactive_lanes
 
-__all__ = ["fingerprint", "frozen_render", "RECORDINGS", "clear_frozen", "Described"]
+__all__ = ["fingerprint", "frozen_render", "RECORDINGS", "RERECORDS", "clear_frozen",
+           "recordings", "Described"]
 
 #: Plans whose recordings are kept (least recently used dropped first).
 RECORDINGS = 16
+#: Recordings one plan may make (new input layouts, failed dry runs) before it is traced from
+#: then on: a plan whose inputs change form on every call gains nothing from a recording.
+RERECORDS = 4
 #: Attributes the walk skips: caches that do not change what a render computes, and the
 #: reference's settings (read only by the path tracer).
 _SKIPPED = {"_mitsuba_cache", "path", "source", "reference"}
 
-#: plan (a fingerprint) -> [calls so far, the short key its recording is filed under]
+#: plan (a fingerprint) -> [calls so far, whether it is traced from now on]
 _SEEN: "OrderedDict[tuple, list]" = OrderedDict()
-_NEXT_KEY = [0]
+#: plan -> its frozen function, for the RECORDINGS plans used last
+_RECORDED: "OrderedDict[tuple, dr.detail.FrozenFunction]" = OrderedDict()
+#: Recordings made since the last clear_frozen() (:func:`recordings`)
+_MADE = [0]
 #: Fingerprints of objects that never change after they are built (classes that set
 #: ``_diffenv_stable = True``, :func:`_stable_fingerprint`).
 _STABLE: dict = {}
@@ -139,20 +150,58 @@ def _stable_fingerprint(value, arrays: list, active: set):
     return entry[1]
 
 
-def _replay(key: str, arrays: list, seed: mi.UInt32):
-    # Runs only while recording: the body is the one of this key's plan.
+def _replay(arrays: list, seed: mi.UInt32):
+    # Runs only while recording: the body is the one of this frozen function's plan.
     return _CURRENT.body(seed)
 
 
-_FROZEN = dr.freeze(_replay, limit=RECORDINGS, warn_after=4 * RECORDINGS)
+def _release(plan=None) -> None:
+    """Drop the recordings of ``plan`` (None: of every plan) now, not when the last
+    reference to its frozen function goes (one could linger in a traceback)."""
+    for key in list(_RECORDED) if plan is None else [plan]:
+        frozen = _RECORDED.pop(key, None)
+        if frozen is not None:
+            frozen.clear()
 
 
 def clear_frozen() -> None:
     """Forget which plans were seen and drop every recording (the next call of any plan is
     traced unfrozen, the one after it recorded anew)."""
+    _release()
     _SEEN.clear()
     _STABLE.clear()
-    _FROZEN.clear()
+    _MADE[0] = 0
+
+
+def recordings() -> int:
+    """How many recordings were made since :func:`clear_frozen` (a replay makes none, nor
+    does a recording that failed)."""
+    return _MADE[0]
+
+
+def _dropping_recordings_first(flush: Callable[[], None]) -> Callable[[], None]:
+    """``dr.flush_kernel_cache``, made to drop diffenv's recordings before the kernels.
+
+    Dr.Jit 1.5 replays a recording with the kernels copied into it when it was recorded
+    (drjit-core ``src/record_ts.cpp``, ``Recording::replay_launch`` launches
+    ``op.kernel.kernel``), and before a replay checks only that a kernel with the same key is
+    in the cache again (``Recording::check_kernel_cache``). After a flush, as soon as the same
+    kernel is compiled once more (another plan with the same kernels, the same render traced),
+    a replay runs freed code: a segfault, heap corruption or a wrong image. Recordings are
+    plain to re-make, so a flush simply drops them; the plans seen stay seen.
+    """
+    @functools.wraps(flush)
+    def flush_kernel_cache() -> None:
+        _release()
+        flush()
+    flush_kernel_cache.diffenv_unwrapped = flush
+    return flush_kernel_cache
+
+
+# Python callers look the function up when they call it (a conftest, a notebook); a flush
+# from C++ or through a reference taken before ``import diffenv`` is not seen.
+if not hasattr(dr.flush_kernel_cache, "diffenv_unwrapped"):
+    dr.flush_kernel_cache = _dropping_recordings_first(dr.flush_kernel_cache)
 
 
 def frozen_render(body: Callable[[object], object], state: tuple, seed: int,
@@ -185,29 +234,63 @@ def frozen_render(body: Callable[[object], object], state: tuple, seed: int,
 
 def _frozen_call(body, plan: tuple, arrays: list, seed: int):
     """The first call of a plan traced, later ones replayed (module docstring)."""
-    # the plan itself is the dictionary key (compared, not only hashed); the recording is
-    # filed under a short string, which dr.freeze compares cheaply
+    # the plan itself is the dictionary key (compared, not only hashed)
     seen = _SEEN.get(plan)
     if seen is None:
-        seen = _SEEN[plan] = [0, f"plan-{_NEXT_KEY[0]}"]
-        _NEXT_KEY[0] += 1
+        seen = _SEEN[plan] = [0, False]
     seen[0] += 1
     _SEEN.move_to_end(plan)
     while len(_SEEN) > 4 * RECORDINGS:
-        _SEEN.popitem(last=False)
-    key = seen[1]
-    if seen[0] == 1:
+        _release(_SEEN.popitem(last=False)[0])
+    if seen[0] == 1 or seen[1]:
         return body(seed)
+    frozen = _RECORDED.get(plan)
+    if frozen is None:
+        # Dr.Jit warns past warn_after recordings: a plan stops at RERECORDS before that
+        frozen = _RECORDED[plan] = dr.freeze(_replay, limit=RERECORDS,
+                                             warn_after=2 * RERECORDS)
+        while len(_RECORDED) > RECORDINGS:
+            _release(next(iter(_RECORDED)))
+    _RECORDED.move_to_end(plan)
+    before, image = frozen.n_recordings, None
+    try:
+        image = _recorded_call(frozen, body, arrays, seed)
+    except RuntimeError as error:
+        _keep_interrupt(error)      # else, e.g. an operation Dr.Jit cannot record: traced
+    if image is not None:
+        _MADE[0] += frozen.n_recordings - before
+    if image is None or frozen.n_recordings >= RERECORDS:
+        seen[1] = True              # traced from now on (module docstring)
+        _release(plan)
+    return body(seed) if image is None else image
+
+
+def _recorded_call(frozen, body, arrays: list, seed: int):
+    """``frozen(arrays, seed)`` with ``body`` in :data:`_CURRENT`, Python's cyclic garbage
+    collector paused (what became garbage meanwhile is collected after it, as usual).
+
+    A collection while Dr.Jit records may free an array imported from numpy without a copy
+    (its release callback, ``ndarray_free_cb`` in Dr.Jit's Python bindings, enqueues a host
+    function) or a Mitsuba scene on the CPU (its Embree or kd-tree release does the same,
+    Mitsuba's ``scene_embree.inl``). A recording refuses that
+    (``RecordThreadState::enqueue_host_func(): this function cannot be recorded!``) inside a
+    callback that cannot raise, so the process aborts.
+    """
+    collecting = gc.isenabled()
+    gc.disable()
     _CURRENT.body = body
     try:
-        return _FROZEN(key, arrays, dr.opaque(mi.UInt32, seed))
-    except RuntimeError as error:
-        # dr.freeze wraps what the body raised; a Ctrl-C must stay a KeyboardInterrupt.
-        cause = error.__cause__ or error.__context__
-        while cause is not None:
-            if isinstance(cause, KeyboardInterrupt):
-                raise KeyboardInterrupt from None
-            cause = cause.__cause__ or cause.__context__
-        raise
+        return frozen(arrays, dr.opaque(mi.UInt32, seed))
     finally:
         _CURRENT.body = None
+        if collecting:
+            gc.enable()
+
+
+def _keep_interrupt(error: RuntimeError) -> None:
+    """dr.freeze wraps what the body raised; a Ctrl-C must stay a KeyboardInterrupt."""
+    cause = error.__cause__ or error.__context__
+    while cause is not None:
+        if isinstance(cause, KeyboardInterrupt):
+            raise KeyboardInterrupt from None
+        cause = cause.__cause__ or cause.__context__

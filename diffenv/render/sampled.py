@@ -2,8 +2,8 @@
 
 The shading functions of :mod:`.shade` with the prefiltered lookups replaced by the Monte
 Carlo estimators of :mod:`diffenv.sampling.estimator`: every lane (one camera sample) takes
-``splits`` shading samples, each one BSDF sample and one sample of the environment's bright
-set (:class:`~diffenv.sampling.bright.BrightSampler`), combined by MIS. A convex object under
+``splits`` BSDF samples and up to as many samples of the environment's bright set
+(:class:`~diffenv.sampling.bright.BrightSampler`), combined by MIS. A convex object under
 a distant environment needs no ray beyond the camera ray, so a shading sample costs two
 environment lookups. The uniform numbers are the lanes' scrambled Sobol sequences
 (:class:`~diffenv.sampling.qmc.PixelSequence`).
@@ -34,7 +34,7 @@ from .shade import (Group, Surface, shade_diffuse_phong, shade_glass, shade_mirr
 
 __all__ = ["SampledLighting", "prepare_sampled_lighting", "splits_for",
            "shade_rough_mirror_unbiased", "shade_environment_diffuse_unbiased", "SHADERS",
-           "DEFAULT_SPLITS"]
+           "DEFAULT_SPLITS", "CONDUCTOR_SPLITS", "CONDUCTOR_LIGHT_SAMPLES"]
 
 #: Shading samples per camera sample (splitting): None chooses per material
 #: (:func:`splits_for`).
@@ -43,6 +43,9 @@ DEFAULT_SPLITS = None
 #: the variance is, and splitting it is cheaper than more camera rays; wider lobes gain less.
 NARROW_ALPHA = 0.1
 CONDUCTOR_SPLITS = (4, 2)       # (α < NARROW_ALPHA, otherwise)
+#: Bright-set samples per camera sample of a rough conductor (at most its splits): a narrow
+#: lobe meets the sun in few pixels, and a sun sample anywhere else is work for nothing.
+CONDUCTOR_LIGHT_SAMPLES = (2, 2)
 #: A diffuse surface's error is mostly its pixel footprint (bump detail, silhouettes), which
 #: only more camera samples reduce.
 DIFFUSE_SPLITS = 1
@@ -52,23 +55,26 @@ DIFFUSE_SPLITS = 1
 class SampledLighting:
     """What the unbiased shading functions read: the environment's radiance (the map's
     lookup, :class:`~diffenv.sampling.texels.Radiance`), the light techniques and the
-    splitting (None: :func:`splits_for` each material)."""
+    splitting: BSDF and light samples per camera sample (None: :func:`splits_for` each
+    material; ``light_samples`` None: as many as ``splits``)."""
 
     radiance: Radiance
     lights: tuple
     splits: int | None = DEFAULT_SPLITS
+    light_samples: int | None = None
 
 
-def splits_for(lighting: SampledLighting, group: Group, conductor: bool) -> int:
-    """Shading samples per camera sample of a group of objects: ``lighting.splits`` when set,
-    else :data:`CONDUCTOR_SPLITS` by the group's narrowest lobe or :data:`DIFFUSE_SPLITS`.
+def splits_for(lighting: SampledLighting, group: Group, conductor: bool) -> tuple[int, int]:
+    """(BSDF samples, light samples) per camera sample of a group of objects:
+    ``lighting.splits`` of each when set, else :data:`CONDUCTOR_SPLITS` and
+    :data:`CONDUCTOR_LIGHT_SAMPLES` by the group's narrowest lobe, or :data:`DIFFUSE_SPLITS`.
     Measured on the seed scenes at equal time (experiments/unbiased_proto.py)."""
     if lighting.splits is not None:
-        return lighting.splits
+        return lighting.splits, lighting.light_samples or lighting.splits
     if not conductor:
-        return DIFFUSE_SPLITS
-    narrowest = min(float(o.material.alpha) for o in group.objects)
-    return CONDUCTOR_SPLITS[0] if narrowest < NARROW_ALPHA else CONDUCTOR_SPLITS[1]
+        return DIFFUSE_SPLITS, DIFFUSE_SPLITS
+    narrow = 0 if min(float(o.material.alpha) for o in group.objects) < NARROW_ALPHA else 1
+    return CONDUCTOR_SPLITS[narrow], CONDUCTOR_LIGHT_SAMPLES[narrow]
 
 
 def prepare_sampled_lighting(scene: Scene, splits: int | None = DEFAULT_SPLITS
@@ -142,20 +148,21 @@ def shade_rough_mirror_unbiased(surface: Surface, group: Group, reflected: mi.Co
         return mi.Color3f(0.0)
     alpha = group.per_lane(lambda m: float(m.alpha), mi.Float)
     reflectance = group.per_lane(lambda m: tuple(m.color), mi.Color3f)
-    splits = splits_for(surface.lighting, group, conductor=True)
+    splits, light_samples = splits_for(surface.lighting, group, conductor=True)
     return specular_unbiased(_lookup(surface), surface.lighting.lights, surface.n, -surface.d,
                              alpha, reflectance, _pairs(surface, splits), group.mask,
                              splits, visible=_visibility(surface, group),
-                             loop=symbolic_code_allowed())
+                             loop=symbolic_code_allowed(), light_samples=light_samples)
 
 
 def shade_environment_diffuse_unbiased(surface: Surface, group: Group) -> mi.Color3f:
     """Lambertian reflection of the environment by MIS (two-sided)."""
     albedo = group.per_lane(lambda m: tuple(m.color), mi.Color3f)
-    splits = splits_for(surface.lighting, group, conductor=False)
+    splits, light_samples = splits_for(surface.lighting, group, conductor=False)
     return diffuse_unbiased(_lookup(surface), surface.lighting.lights, surface.toward_viewer(),
                             albedo, _pairs(surface, splits), group.mask, splits,
-                            visible=_visibility(surface, group), loop=symbolic_code_allowed())
+                            visible=_visibility(surface, group), loop=symbolic_code_allowed(),
+                            light_samples=light_samples)
 
 
 #: The shading functions of ``estimator="unbiased"`` (:data:`.shade.SHADERS`' order).

@@ -13,7 +13,8 @@ Light Transport Simulation", ch. 9, power β = 2 or balance heuristic):
 The BSDF technique covers every direction where f·cos > 0, so the sum is unbiased whatever
 the light techniques miss (the sky outside the sun is left to it). ``splits`` shading samples
 per camera sample average their estimates (splitting: the camera ray, its intersection and
-its normal are paid once).
+its normal are paid once); the light techniques may take fewer samples than the BSDF, the
+weights counting each technique's samples.
 
 Models: ``rough_mirror`` is Mitsuba's ``roughconductor`` (GGX, ``material="none"``,
 :mod:`.ggx`) times ``reflectance``, sampled by visible normals; diffuse is Lambert, ρ/π,
@@ -152,7 +153,8 @@ class Lambert(_Technique):
 
 
 def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: int = 1,
-             heuristic: str = "power", loop: bool = False) -> mi.Color3f:
+             heuristic: str = "power", loop: bool = False,
+             light_samples: int | None = None) -> mi.Color3f:
     """The MIS estimate of ∫ f L cos (module docstring), averaged over ``splits`` samples.
 
     Args:
@@ -162,70 +164,101 @@ def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: 
             at most ``len(LIGHT_PAIRS)``.
         pairs: ``(pair, split) -> (u1, u2)``, the 2-D sample of sequence ``pair`` for
             shading sample ``split`` of the lane.
-        splits (int): shading samples per lane (≥ 1).
+        splits (int): BSDF samples per lane (≥ 1).
         heuristic (str): ``"power"`` or ``"balance"``.
         loop (bool): run the splits as a symbolic loop (one copy of the code in the kernel:
             a kernel that compiles in a fraction of the time) instead of unrolled; only for
             renders without gradients (a differentiated symbolic loop needs its state in
             the loop's arguments).
+        light_samples (int | None): samples of each light technique per lane, 1 … ``splits``
+            (None: ``splits``, one with each BSDF sample). Fewer pay where a narrow lobe
+            meets the sun in few pixels; the weights count them (Veach's multi-sample
+            model, §9.2.2: w_t ∝ (n_t p_t)^β, each technique's sum divided by its n_t).
     """
     owner = "estimate()"
     heuristic = _checks.choice(owner, "heuristic", heuristic, HEURISTICS)
     splits = _checks.count(owner, "splits", splits)
+    light_samples = splits if light_samples is None else _checks.count(
+        owner, "light_samples", light_samples)
+    if light_samples > splits:
+        raise ValueError(f"{owner}: light_samples must be at most splits ({splits}), got "
+                         f"{light_samples} (a lane's sample points are splits per technique)")
     if len(lights) > len(LIGHT_PAIRS):
         raise ValueError(f"{owner}: at most {len(LIGHT_PAIRS)} light techniques, got "
                          f"{len(lights)}")
+    # BSDF densities in the weights, scaled by n_bsdf / n_light (the common 1/n_light drops)
+    bsdf_scale = splits / light_samples
 
-    def one(split) -> mi.Color3f:
-        """Shading sample ``split`` (an int, or the loop's mi.UInt32 counter)."""
+    def counted(pdf_bsdf: mi.Float) -> mi.Float:
+        return pdf_bsdf if light_samples == splits else pdf_bsdf * bsdf_scale
+
+    def bsdf_sample(split) -> mi.Color3f:
+        """BSDF sample ``split`` (an int, or the loop's mi.UInt32 counter), MIS-weighted."""
         d, weight, pdf, valid = bsdf.sample(*pairs(BSDF_PAIR, split))
-        w = mis_weight(pdf, [light.pdf(d, valid) for light in lights], heuristic)
+        w = mis_weight(counted(pdf), [light.pdf(d, valid) for light in lights], heuristic)
         use = valid & (w > 0)
-        total = lookup(d, use) * dr.select(use, weight * w, 0)
+        return lookup(d, use) * dr.select(use, weight * w, 0)
+
+    def light_sample(split) -> mi.Color3f:
+        """Sample ``split`` of every light technique, MIS-weighted."""
+        total = mi.Color3f(0.0)
         for k, light in enumerate(lights):
             d, pdf = light.sample(*pairs(LIGHT_PAIRS[k], split), bsdf.active)
             fcos, pdf_bsdf = bsdf.evaluate(d)
-            others = [pdf_bsdf] + [other.pdf(d, bsdf.active) for other in lights
-                                   if other is not light]
+            others = [counted(pdf_bsdf)] + [other.pdf(d, bsdf.active) for other in lights
+                                                if other is not light]
             use = (pdf > 0) & (fcos > 0)
             w = mis_weight(pdf, others, heuristic) / dr.select(use, pdf, 1)
             total += lookup(d, use) * dr.select(use, fcos * w, 0)
         return total
 
-    if splits == 1:
-        return one(0)
+    if light_samples == splits:
+        return _average(lambda split: bsdf_sample(split) + light_sample(split), splits, loop)
+    return (_average(bsdf_sample, splits, loop)
+            + _average(light_sample, light_samples, loop))
+
+
+def _average(sample: Callable, count: int, loop: bool) -> mi.Color3f:
+    """The mean of ``sample(k)`` for k < ``count``: unrolled, or as a symbolic loop."""
+    if count == 1:
+        return sample(0)
     if loop:
         _, total = dr.while_loop((mi.UInt32(0), mi.Color3f(0.0)),
-                                 lambda split, total: split < splits,
-                                 lambda split, total: (split + 1, total + one(split)),
+                                 lambda split, total: split < count,
+                                 lambda split, total: (split + 1, total + sample(split)),
                                  label="diffenv shading samples")
     else:
-        total = one(0)
-        for split in range(1, splits):
-            total += one(split)
-    return total * (1.0 / splits)
+        total = sample(0)
+        for split in range(1, count):
+            total += sample(split)
+    return total * (1.0 / count)
 
 
 def specular_unbiased(env, lights: Sequence, n: mi.Vector3f, v: mi.Vector3f, alpha,
                       reflectance, pairs: Callable, active: mi.Bool | bool = True,
                       splits: int = 1, heuristic: str = "power",
-                      visible: Callable | None = None, loop: bool = False) -> mi.Color3f:
+                      visible: Callable | None = None, loop: bool = False,
+                      light_samples: int | None = None) -> mi.Color3f:
     """The radiance a GGX conductor (``reflectance`` × Mitsuba's ``roughconductor``) reflects
     toward ``v`` under ``env`` (an EnvironmentMap, or a ``lookup(d, active)`` callable);
-    ``visible`` as in :class:`Conductor`, ``loop`` as in :func:`estimate`."""
+    ``visible`` as in :class:`Conductor`, ``loop`` and ``light_samples`` as in
+    :func:`estimate`."""
     bsdf = Conductor(n, v, alpha, mi.Bool(active), visible)
-    result = estimate(_lookup_of(env), bsdf, lights, pairs, splits, heuristic, loop)
+    result = estimate(_lookup_of(env), bsdf, lights, pairs, splits, heuristic, loop,
+                      light_samples)
     return dr.select(bsdf.active, mi.Color3f(reflectance) * result, 0)
 
 
 def diffuse_unbiased(env, lights: Sequence, n: mi.Vector3f, albedo, pairs: Callable,
                      active: mi.Bool | bool = True, splits: int = 1,
                      heuristic: str = "power", visible: Callable | None = None,
-                     loop: bool = False) -> mi.Color3f:
+                     loop: bool = False, light_samples: int | None = None) -> mi.Color3f:
     """The radiance of a Lambertian surface (albedo ρ) with viewer-facing normal ``n``;
-    ``visible`` as in :class:`Conductor`, ``loop`` as in :func:`estimate`."""
+    ``visible`` as in :class:`Conductor`, ``loop`` and ``light_samples`` as in
+    :func:`estimate`."""
     bsdf = Lambert(n, mi.Bool(active), visible)
-    result = estimate(_lookup_of(env), bsdf, lights, pairs, splits, heuristic, loop)
+    result = estimate(_lookup_of(env), bsdf, lights, pairs, splits, heuristic, loop,
+                      light_samples)
     return dr.select(bsdf.active, mi.Color3f(albedo) * result, 0)
 
 
