@@ -1,7 +1,8 @@
 """Both estimators against Mitsuba's path tracer at its best: error, time, slopes, speed-ups.
 
     python -m experiments.estimators [--size 128] [--reference-spp 32768] [--seeds 3]
-        [--repeats 5] [--scenes ...] [--sun-radiances 0] [--no-startup] [-o DIR]
+        [--repeats 5] [--scenes ...] [--sun-radiances 0] [--without-seed-sky] [--no-startup]
+        [--threads N] [--clock wall|process] [--name STEM] [-o DIR]
 
 Scenes: the glossy seed spheres (GGX α = 0.05, 0.2, 0.5, 6×64² cube) and the sky-lit orange
 (bump-mapped diffuse, 256×512 lat-long), under the seed sky (sun 2·10⁴) and the same sky with
@@ -354,6 +355,8 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
     parser.add_argument("--sun-radiances", type=float, nargs="*", default=[0.0])
+    parser.add_argument("--without-seed-sky", action="store_true",
+                        help="only the --sun-radiances variants, not the seed sky itself")
     parser.add_argument("--no-startup", action="store_true")
     add_clock_options(parser)
     parser.add_argument("--name", default="estimators", help="results file stem")
@@ -362,8 +365,10 @@ def main(argv=None) -> int:
     args.clock_phrase = apply_clock_options(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    environments = [("sky + sun 2·10⁴", None)] + [
+    environments = ([] if args.without_seed_sky else [("sky + sun 2·10⁴", None)]) + [
         ("sky, no sun" if s == 0 else f"sky + sun {s:g}", s) for s in args.sun_radiances]
+    if not environments:
+        parser.error("--without-seed-sky needs at least one --sun-radiances value")
     cases = [run_case(name, label, sun, args) for label, sun in environments
              for name in args.scenes]
     starts = [] if args.no_startup else startup(args)

@@ -17,9 +17,11 @@ shading's uniform numbers, freezing); the sampling and estimator code is the lib
 * *bright set, random*: the default's techniques on independent random numbers;
 * *+ sky technique*: a third sample per shading sample from the sky (the whole map without
   its bright set, texel cells);
-* *no splitting / splitting ×2 / ×4*: one, two or four shading samples per camera sample
-  for every material (the default chooses per material: 4 for rough conductors with α < 0.1,
-  2 for wider lobes, 1 for diffuse);
+* *no splitting / splitting ×2 / ×4*: one, two or four shading samples (each a BSDF and a
+  bright-set sample) per camera sample for every material (the default chooses per
+  material: 4 BSDF and 2 bright-set samples for rough conductors with α < 0.1, 2 and 2 for
+  wider lobes, 1 and 1 for diffuse);
+* *a bright sample per BSDF sample*: the default's splits, as many bright-set samples;
 * *bright cells k = 4*: the bright set's cells at 4 × 4 per texel instead of the default;
 * *map's own lookup* (instead of the bordered cube faces); *not frozen*; *plain masks*: every
   lane runs every object's shading (no symbolic conditional, :mod:`diffenv.render.conditional`).
@@ -67,10 +69,10 @@ def _random_pairs(surface, splits):
 
 @contextlib.contextmanager
 def variant(lights=None, splits=None, random=False, own_lookup=False, unfrozen=False,
-            plain=False):
+            plain=False, light_per_split=False):
     """Render with one ingredient changed (module docstring); restores everything after."""
     original = (render_module.prepare_sampled_lighting, sampled._pairs,
-                render_module.frozen_render)
+                render_module.frozen_render, sampled.CONDUCTOR_LIGHT_SAMPLES)
 
     own = {}
 
@@ -85,6 +87,8 @@ def variant(lights=None, splits=None, random=False, own_lookup=False, unfrozen=F
     render_module.prepare_sampled_lighting = prepare
     if random:
         sampled._pairs = _random_pairs
+    if light_per_split:
+        sampled.CONDUCTOR_LIGHT_SAMPLES = sampled.CONDUCTOR_SPLITS
     if unfrozen:      # traced every call, with everything else as the default does it
         render_module.frozen_render = lambda body, state, seed, freeze=True: original[2](
             body, state, seed, freeze=False)
@@ -94,7 +98,7 @@ def variant(lights=None, splits=None, random=False, own_lookup=False, unfrozen=F
             yield
     finally:
         (render_module.prepare_sampled_lighting, sampled._pairs,
-         render_module.frozen_render) = original
+         render_module.frozen_render, sampled.CONDUCTOR_LIGHT_SAMPLES) = original
         frozen.clear_frozen()
 
 
@@ -121,6 +125,7 @@ VARIANTS = (
     ("no splitting", {"splits": 1}),
     ("splitting ×2", {"splits": 2}),
     ("splitting ×4", {"splits": 4}),
+    ("a bright sample per BSDF sample", {"light_per_split": True}),
     ("bright cells k = 4", {"lights": _coarse_bright}),
     ("map's own lookup", {"own_lookup": True}),
     ("not frozen", {"unfrozen": True}),

@@ -87,48 +87,86 @@ def fingerprint(value, arrays: list, _active: set | None = None):
     """A hashable description of everything in ``value`` that a trace can read; every
     Dr.Jit array found is appended to ``arrays`` (and described by type and shape)."""
     active = set() if _active is None else _active
-    if value is None or isinstance(value, (bool, int, float, str, bytes)):
+    kind = _KINDS.get(type(value))
+    if kind is None:
+        kind = _KINDS[type(value)] = _kind_of(type(value))
+    if kind is _PLAIN:
         return value
-    if isinstance(value, Described):
+    if kind is _DESCRIBED:
         arrays.extend(value.arrays)
         return value.description
-    if getattr(type(value), "_diffenv_stable", False):
+    if kind is _STABLE_OBJECT:
         return _stable_fingerprint(value, arrays, active)
-    if isinstance(value, mi.Scene):
+    if kind is _JIT:
+        arrays.append(value)
+        return (type(value).__name__, tuple(dr.shape(value)))
+    if kind is _MITSUBA_SCENE:
         arrays.append(value)
         return ("mi.Scene", id(value))
-    if dr.is_array_v(value):
-        if dr.is_jit_v(value):
-            arrays.append(value)
-            return (type(value).__name__, tuple(dr.shape(value)))
+    if kind is _SCALAR_ARRAY:
         return (type(value).__name__, str(value))
-    if isinstance(value, np.ndarray):
+    if kind is _NDARRAY:
         return ("ndarray", value.shape, str(value.dtype),
                 hashlib.sha1(np.ascontiguousarray(value).tobytes()).hexdigest())
-    if isinstance(value, (np.integer, np.floating, np.bool_)):
+    if kind is _NUMPY_SCALAR:
         return value.item()
+    if kind is _CALLABLE:
+        return ("callable", id(value))
+    if kind is _OTHER:
+        return (type(value).__qualname__, repr(value))
     if id(value) in active:
         return ("cycle", type(value).__name__)
     active.add(id(value))
     try:
-        if isinstance(value, (list, tuple)):
+        if kind is _SEQUENCE:
             return (type(value).__name__,) + tuple(fingerprint(v, arrays, active)
                                                    for v in value)
-        if isinstance(value, dict):
+        if kind is _MAPPING:
             return ("dict",) + tuple((repr(k), fingerprint(v, arrays, active))
                                      for k, v in sorted(value.items(), key=lambda i: repr(i[0])))
-        if isinstance(value, (types.FunctionType, types.BuiltinFunctionType,
-                              types.MethodType, functools.partial)):
-            return ("callable", id(value))
-        if dataclasses.is_dataclass(value) or hasattr(value, "__dict__"):
-            fields = vars(value) if hasattr(value, "__dict__") else {
-                f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
-            return (type(value).__qualname__,) + tuple(
-                (name, fingerprint(v, arrays, active)) for name, v in sorted(fields.items())
-                if name not in _SKIPPED)
-        return (type(value).__qualname__, repr(value))
+        fields = vars(value) if hasattr(value, "__dict__") else {
+            f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+        return (type(value).__qualname__,) + tuple(
+            (name, fingerprint(v, arrays, active)) for name, v in sorted(fields.items())
+            if name not in _SKIPPED)
     finally:
         active.discard(id(value))
+
+
+# How fingerprint() describes a value, decided once per type (a render walks ~100 values,
+# and a chain of isinstance tests per value was most of its Python overhead).
+(_PLAIN, _DESCRIBED, _STABLE_OBJECT, _JIT, _MITSUBA_SCENE, _SCALAR_ARRAY, _NDARRAY,
+ _NUMPY_SCALAR, _CALLABLE, _OTHER, _SEQUENCE, _MAPPING, _FIELDS) = (
+    "plain", "described", "stable", "jit", "mitsuba scene", "scalar array", "ndarray",
+    "numpy scalar", "callable", "other", "sequence", "mapping", "fields")
+_KINDS: dict = {}
+
+
+def _kind_of(cls: type) -> str:
+    if cls is type(None) or issubclass(cls, (bool, int, float, str, bytes)):
+        return _PLAIN
+    if issubclass(cls, Described):
+        return _DESCRIBED
+    if getattr(cls, "_diffenv_stable", False):
+        return _STABLE_OBJECT
+    if issubclass(cls, mi.Scene):
+        return _MITSUBA_SCENE
+    if dr.is_array_v(cls):
+        return _JIT if dr.is_jit_v(cls) else _SCALAR_ARRAY
+    if issubclass(cls, np.ndarray):
+        return _NDARRAY
+    if issubclass(cls, (np.integer, np.floating, np.bool_)):
+        return _NUMPY_SCALAR
+    if issubclass(cls, (list, tuple)):
+        return _SEQUENCE
+    if issubclass(cls, dict):
+        return _MAPPING
+    if issubclass(cls, (types.FunctionType, types.BuiltinFunctionType, types.MethodType,
+                        functools.partial)):
+        return _CALLABLE
+    if dataclasses.is_dataclass(cls) or "__dict__" in dir(cls):
+        return _FIELDS
+    return _OTHER
 
 
 def _stable_fingerprint(value, arrays: list, active: set):

@@ -49,6 +49,7 @@ CONDUCTOR_LIGHT_SAMPLES = (2, 2)
 #: A diffuse surface's error is mostly its pixel footprint (bump detail, silhouettes), which
 #: only more camera samples reduce.
 DIFFUSE_SPLITS = 1
+DIFFUSE_LIGHT_SAMPLES = 1
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,7 @@ def splits_for(lighting: SampledLighting, group: Group, conductor: bool) -> tupl
     if lighting.splits is not None:
         return lighting.splits, lighting.light_samples or lighting.splits
     if not conductor:
-        return DIFFUSE_SPLITS, DIFFUSE_SPLITS
+        return DIFFUSE_SPLITS, DIFFUSE_LIGHT_SAMPLES
     narrow = 0 if min(float(o.material.alpha) for o in group.objects) < NARROW_ALPHA else 1
     return CONDUCTOR_SPLITS[narrow], CONDUCTOR_LIGHT_SAMPLES[narrow]
 
