@@ -159,7 +159,7 @@ class _LatLongCells(_Cells):
         col = _cell_index(azimuth_u(d) * self.cols, self.cols)
         last = self.height - 1
         y = dr.safe_acos(d.y) * (dr.inv_pi * last)
-        texel_row = dr.clip(dr.floor(y + 0.5), 0, last)
+        texel_row = _floor_in_range(y + 0.5, self.height)
         top = dr.maximum(texel_row - 0.5, 0)
         span = dr.minimum(texel_row + 0.5, last) - top
         part = _cell_index((y - top) / span * self.k, self.k)
@@ -167,11 +167,19 @@ class _LatLongCells(_Cells):
         return row * self.cols + col, dr.gather(mi.Float, self._inv_omega, row)
 
 
+def _floor_in_range(x: mi.Float, count: int) -> mi.Float:
+    """⌊x⌋ clamped into [0, count − 1] as a float, a NaN (a degenerate direction) to 0.
+
+    The NaN goes by a comparison (false for a NaN), not by ``dr.clip``: whether a minimum or
+    maximum passes a NaN operand through depends on the operand order of the instruction
+    LLVM picks, so a clip could leave it, and its conversion to an integer is undefined (in
+    LLVM and in PTX): an index read out of bounds, in some kernels only."""
+    return dr.minimum(dr.select(x > 0, dr.floor(x), 0), count - 1)
+
+
 def _cell_index(x: mi.Float, count: int) -> mi.UInt32:
-    """⌊x⌋ clamped into [0, count − 1], clamped as a float *before* the conversion: a float
-    to integer conversion of a value out of range (or of a NaN from a degenerate direction)
-    is undefined in LLVM and in PTX, and an index from it would read out of bounds."""
-    return mi.UInt32(dr.clip(dr.floor(x), 0, count - 1))
+    """:func:`_floor_in_range` as an index, converted only once it is in range."""
+    return mi.UInt32(_floor_in_range(x, count))
 
 
 def grid_cells(env: EnvironmentMap, k: int, cube_resolution: int) -> _Cells:
