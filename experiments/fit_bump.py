@@ -12,7 +12,8 @@ the seed's light about +y by ``--angles``; ``--configs`` compares diffenv's defa
 constant lr, plain Adam). ``--peer`` adds the peer study (``fit_bump_peer.md``): the orange's
 ``--peer-height`` × 2·that height map from the same lights, diffenv.fit against Mitsuba's
 ``prb`` with the ``bumpmap`` BSDF's texture as the parameter (mi.ad.Adam, the same lr and
-betas, spp 1 each), targets by Mitsuba's path tracer with ``bumpmap``.
+betas, ``--peer-spp`` each), targets by Mitsuba's path tracer with ``bumpmap``;
+``--peer-scale`` sets the orange's bump scale (the height amplitude).
 
 Scenes: a diffuse quad (Mitsuba ``rectangle``, uv = ((x+1)/2, (y+1)/2), so dp/du = 2) with a
 seeded ``bumps`` height pattern, and the orange (a diffuse sphere, poles on ±y, with ``dimples``;
@@ -119,7 +120,7 @@ def orange_scene(args):
                      "rotate": [-90, 0, 0]}]})
     heights = procedural.dimples(resolution=(args.resolution, 2 * args.resolution), count=60,
                                  radius=0.06, seed=7)
-    scene.objects[0].bump = HeightMap(heights, scale=0.01)
+    scene.objects[0].bump = HeightMap(heights, scale=getattr(args, "bump_scale", 0.01))
     return scene, 2 * math.pi, math.pi   # |dp/du| at the equator, |dp/dv| of the unit sphere
 
 
@@ -220,14 +221,14 @@ def peer_mitsuba_scene(scene):
     return mscene, params, key, light
 
 
-def _prb_target_loss(mscene, params, target, seed, weight):
+def _prb_target_loss(mscene, params, target, seed, weight, spp=1):
     """prb's loss of one target, back-propagated (mi.render's body, Mitsuba 3.9
     python/util.py, without its checks of the seed values, which cannot run frozen). The
     light is moved outside: a frozen function replays its kernels, not Python's updates of
     the scene."""
     from mitsuba.python.util import _RenderOp
     image = dr.custom(_RenderOp, mscene, mscene.sensors()[0], dict(params), params,
-                      mscene.integrator(), (seed, seed + 1), (1, 1))
+                      mscene.integrator(), (seed, seed + 1), (spp, spp))
     loss = dr.mean(dr.square(image - target), axis=None) * weight
     dr.backward(loss)
     return loss
@@ -250,7 +251,7 @@ def prb_peer_fit(scene, images, sets, truth, score, args, frozen: bool):
             params.update()
             seed = 2 * (len(sets) * iteration + index)
             step(mscene, params, target, dr.opaque(mi.UInt32, seed) if frozen else
-                 mi.UInt32(seed), 1.0 / len(targets))
+                 mi.UInt32(seed), 1.0 / len(targets), args.peer_spp)
         opt.step()
         params.update(opt)
         done = iteration + 1
@@ -268,7 +269,7 @@ def prb_peer_fit(scene, images, sets, truth, score, args, frozen: bool):
 def peer_study(args) -> list[str]:
     """The orange's height map from the light sets: diffenv.fit against Mitsuba prb."""
     peer = argparse.Namespace(**{**vars(args), "resolution": args.peer_height,
-                                 "size": args.peer_size})
+                                 "size": args.peer_size, "bump_scale": args.peer_scale})
     scene, truth, scale, du_length, dv_length, sets, seen = scene_setup(orange_scene, peer)
     images = target_images(scene, sets, "mitsuba bumpmap", args)
 
@@ -294,7 +295,8 @@ def peer_study(args) -> list[str]:
         counts[label] = max(1, int(round(share * args.peer_iterations)))
         tracker = ErrorTracker("objects.0.bump", truth.shape, args.eval_every, score)
         fit(scene, targets, params=["objects.0.bump"], iterations=counts[label],
-            lr=args.peer_lr, init=0.0, spp=1, callback=tracker, log_interval=args.eval_every,
+            lr=args.peer_lr, init=0.0, spp=args.peer_spp, callback=tracker,
+            log_interval=args.eval_every,
             **CONFIGS[config])
         curves[label] = tracker.rows
     quick = argparse.Namespace(**{**vars(args), "peer_iterations": 3, "eval_every": 3})
@@ -307,23 +309,31 @@ def peer_study(args) -> list[str]:
     return peer_tables(curves, counts, args, truth.shape, len(sets), flat, check)
 
 
+def peer_goal(curves) -> tuple:
+    """The peer at its best: the lower final error of the prb runs (frozen, plain), the first
+    time any of them reaches it, its best error and the first time any reaches that, and
+    the prb rows whose total time the table divides by (the fastest finished run)."""
+    runs = [rows for name, rows in curves.items() if name.startswith("Mitsuba") and rows]
+    goal, best = min(rows[-1][3] for rows in runs), min(r[3] for rows in runs for r in rows)
+    first = min(next((t for _, t, _, a in rows if a <= goal), math.inf) for rows in runs)
+    first_best = min(next((t for _, t, _, a in rows if a <= best), math.inf) for rows in runs)
+    return goal, first, best, first_best, min(runs, key=lambda rows: rows[-1][1])
+
+
 def peer_tables(curves, counts, args, shape, lights, flat, check) -> list[str]:
-    reference = curves.get("Mitsuba prb, mi.render under dr.freeze") or \
-        curves["Mitsuba prb, plain mi.render"]
-    goal, best = reference[-1][3], min(r[3] for r in reference)
-    first = next(t for _, t, _, a in reference if a <= goal)
-    first_best = next(t for _, t, _, a in reference if a <= best)
-    lines = [f"The orange (a diffuse sphere with `dimples`, scale 0.01), height map "
-             f"{shape[0]}×{shape[1]}, {lights} point lights on a ring (elevation "
+    goal, first, best, first_best, reference = peer_goal(curves)
+    lines = [f"The orange (a diffuse sphere with `dimples`, scale {args.peer_scale:g}), height "
+             f"map {shape[0]}×{shape[1]}, {lights} point lights on a ring (elevation "
              f"{args.light_elevation}°), one camera at {args.peer_size}², targets by Mitsuba's "
              f"path tracer with `bumpmap` at {args.ref_spp} spp. Both tools: Adam lr "
-             f"{args.peer_lr}, β = (0.9, 0.999), init flat, spp 1 per target and iteration, "
-             f"L2. Mitsuba: prb (max_depth 2), the `bumpmap` BSDF's nested texture `data` as "
-             f"the parameter, one point light moved to each target's position. Goal: prb's "
-             f"final mean normal error, {goal:.3f}°, which it first reaches at {first:.1f} s; "
-             f"a second goal is prb's best error, {best:.3f}°, first reached at "
-             f"{first_best:.1f} s (the flat start's error: {flat:.3f}°). Frozen and plain "
-             f"prb agree to {check:.1e} in the heights after 3 iterations.",
+             f"{args.peer_lr}, β = (0.9, 0.999), init flat, spp {args.peer_spp} per target and "
+             f"iteration, L2. Mitsuba: prb (max_depth 2), the `bumpmap` BSDF's nested texture "
+             f"`data` as the parameter, one point light moved to each target's position. Goal "
+             f"(the peer at its best): the lower final mean normal error of the two prb runs, "
+             f"{goal:.3f}°, which one of them first reaches at {first:.2f} s; a second goal is "
+             f"prb's best error, {best:.3f}°, first reached at {first_best:.2f} s (the flat "
+             f"start's error: {flat:.3f}°). Frozen and plain prb agree to {check:.1e} in the "
+             f"heights after 3 iterations.",
              "", "| method | iterations | final normal error (°) | best (°) | rise after best "
              "(°) | height RMS | total time (s) | s / iteration | time to the goal (s) | "
              "prb's first time / this | prb's total time / this | time to prb's best (s) | "
@@ -337,9 +347,9 @@ def peer_tables(curves, counts, args, shape, lights, flat, check) -> list[str]:
         lines.append(f"| {name} | {counts[name]} | {rows[-1][3]:.3f} | "
                      f"{min(r[3] for r in rows):.3f} | "
                      f"{best_drop(rows, 3, higher_is_better=False):.3f} | {rows[-1][2]:.3g} | "
-                     f"{rows[-1][1]:.1f} | {rows[-1][1] / counts[name]:.3f} | {reach:.1f} | "
+                     f"{rows[-1][1]:.1f} | {rows[-1][1] / counts[name]:.3f} | {reach:.2f} | "
                      f"{first / reach:.1f}× | {reference[-1][1] / reach:.1f}× | "
-                     f"{reach_best:.1f} | {first_best / reach_best:.1f}× |")
+                     f"{reach_best:.2f} | {first_best / reach_best:.1f}× |")
     return lines
 
 
@@ -365,6 +375,10 @@ def _arguments(argv):
     parser.add_argument("--peer-size", type=int, default=256)
     parser.add_argument("--peer-iterations", type=int, default=300)
     parser.add_argument("--peer-lr", type=float, default=0.02)
+    parser.add_argument("--peer-scale", type=float, default=0.01,
+                        help="bump scale (height amplitude) of the peer's orange")
+    parser.add_argument("--peer-spp", type=int, default=1,
+                        help="spp per target and iteration of both tools in the peer study")
     parser.add_argument("--no-recovery", action="store_true", help="only the peer study")
     parser.add_argument("-o", "--output", default=str(RESULTS))
     return parser.parse_args(argv)

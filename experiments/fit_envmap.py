@@ -31,6 +31,9 @@ Bigger recovery runs (files with a ``_cube<N>`` suffix): ``--resolution 64 --siz
    a 6×N² cube map of ``procedural.Sky()`` from K views of a mirror (or ``--sky-alpha`` GGX,
    the unbiased estimator) sphere, configurations of :data:`SKY_CONFIGS`: PSNR over seen
    texels, the sky PSNR away from the sun, the sun's power, time per iteration and peak RSS.
+   Glossy fits also split the sky texels honestly (:func:`glossy_texel_classes`): resolved
+   by the views or seen only through lobes wider than a texel, and dominated by the sun's
+   highlight or not; ``--sky-profile`` times one iteration's parts.
 """
 from __future__ import annotations
 
@@ -158,6 +161,15 @@ SKY_CONFIGS = {
                                                          lr=0.15),
     "defaults, L1, 3 views per iteration, init targets": dict(loss="l1", views_per_iteration=3,
                                                               init="targets"),
+    # The sun's power: from a flat start log-radiance Adam moves a texel by ≈ lr per step,
+    # so reaching 2·10⁴ from 0.5 takes > 200 steps at lr 0.05; back-projection puts it in at
+    # once (spread over the lobe where no camera sees the sun directly).
+    "defaults, init targets": dict(init="targets"),
+    "defaults, lr 0.2": dict(lr=0.2),
+    # The relative MSE weighs every pixel by 1/y²: the sun's highlight (y ~ 10²–10³) no
+    # longer outweighs the sky's pixels, so far from the sun the sky is fitted.
+    "defaults, relative loss, lr 0.2": dict(loss="relative", lr=0.2),
+    "defaults, relative loss, init targets": dict(loss="relative", init="targets"),
 }
 
 
@@ -184,30 +196,119 @@ def cube_solid_angles(n: int) -> np.ndarray:
     return np.broadcast_to(face, (6, n, n))
 
 
-def sky_scores(truth, seen, sun_direction):
+def sun_zone(truth_shape, sun_direction) -> np.ndarray:
+    """Texels of a 6×n² cube map within :func:`sun_exclusion_degrees` of the sun."""
+    n = truth_shape[1]
+    directions = np.asarray(dr.ravel(CubeMap._texel_directions(truth_shape, 0.5, 0.5)).numpy(),
+                            np.float64).reshape(6, n, n, 3)
+    cos = np.clip(directions @ np.asarray(sun_direction, np.float64), -1, 1)
+    return np.degrees(np.arccos(cos)) < sun_exclusion_degrees(n)
+
+
+def sky_scores(truth, seen, sun_direction, classes=None):
     """Scores of a fitted cube map: PSNR over seen texels with the truth's max as peak (the
     project's metric); PSNR over the seen *sky* texels (farther than
     :func:`sun_exclusion_degrees` from the sun) with their own max as peak; and the relative
-    error of the radiant power (radiance × solid angle) within that distance of the sun."""
-    n = truth.shape[1]
-    exclusion = sun_exclusion_degrees(n)
-    directions = np.asarray(dr.ravel(CubeMap._texel_directions(truth.shape, 0.5, 0.5)).numpy(),
-                            np.float64).reshape(6, n, n, 3)
-    cos = np.clip(directions @ np.asarray(sun_direction, np.float64), -1, 1)
-    sun = np.degrees(np.arccos(cos)) < exclusion
+    error of the radiant power (radiance × solid angle) within that distance of the sun.
+    With ``classes`` = (resolved, sun-dominated) (:func:`glossy_texel_classes`), two more:
+    the sky PSNR over the resolved sky texels and over the unresolved ones that are not
+    sun-dominated (each with its own max as peak)."""
+    sun = sun_zone(truth.shape, sun_direction)
     sky = seen & ~sun
-    weights = cube_solid_angles(n)[sun][:, None]
+    weights = cube_solid_angles(truth.shape[1])[sun][:, None]
     power = float((truth[sun] * weights).sum())
+    groups = [] if classes is None else [sky & classes[0], sky & ~classes[0] & ~classes[1]]
 
     def score(value):
         return (psnr(value, truth, seen), psnr(value, truth, sky),
-                abs(float((value[sun] * weights).sum()) - power) / power)
+                abs(float((value[sun] * weights).sum()) - power) / power) + tuple(
+                    psnr(value, truth, group) if group.any() else math.nan for group in groups)
     return score, int(sky.sum()), int((seen & sun).sum())
 
 
-def sky_fit(scene, images, truth, seen, config, args):
+#: A seen texel is "sun-dominated" when more than this share of the light that reaches the
+#: pixels seeing it (weighted by how much they see it) comes from the sun zone: the data then
+#: measure the sun's blurred highlight there, not the sky (:func:`glossy_texel_classes`).
+SUN_DOMINATED_SHARE = 0.5
+#: A seen texel is "resolved" when its probe contrast (:func:`diffenv.fit.coverage.probe`) is
+#: at least this share of a point footprint's: a ± pattern of it and its neighbours changes
+#: the expected renders. Below, the views see it only through footprints wider than it (a
+#: glossy lobe spans ~15° of a 0.9° texel), which constrain local averages, not the texel.
+RESOLVED_CONTRAST = 0.5
+
+
+def glossy_texel_classes(scene, truth, seen, sun_zone, masks):
+    """The seen texels split honestly for a glossy fit: (resolved, sun-dominated), boolean.
+
+    A texel is sun-dominated when the pixels that see it receive mostly sun-zone light:
+    Σ_p J_pi·m_p·y^sun_p / Σ_p J_pi·m_p·y_p > :data:`SUN_DOMINATED_SHARE` (y the render of
+    the truth, y^sun that of its sun zone alone, J = ∂y/∂texel, m the fit's pixel masks
+    ``[H, W]`` per camera; four diffenv renders per view). It is resolved when the fit's
+    coverage probes give it a contrast ≥ :data:`RESOLVED_CONTRAST` × that of point
+    footprints."""
+    from diffenv.fit.coverage import POINT_CONTRAST, _weighted_gradient, probe
+    from diffenv.fit.targets import build_views
+    views = build_views("glossy_texel_classes", scene, [
+        Target(np.zeros((c.height, c.width, 3), np.float32), camera=i, mask=masks[i])
+        for i, c in enumerate(scene.cameras)], "l2")
+    sun_only = np.where(sun_zone[..., None], truth, 0.0).astype(np.float32)
+    light = {}
+    for name, value in (("sun", sun_only), ("all", truth)):
+        with dr.suspend_grad():
+            images = [render(scene.replace(environment=CubeMap(value)), spp=16, seed=5 + i,
+                             camera=view.camera).array for i, view in enumerate(views)]
+        light[name] = _weighted_gradient(scene.replace(environment=CubeMap(truth)),
+                                         "environment", views,
+                                         lambda view, width: images[view.camera], 77)
+    sun, total = (light[name].sum(axis=-1) for name in ("sun", "all"))
+    dominated = seen & (sun > SUN_DOMINATED_SHARE * np.where(total > 0, total, np.inf))
+    contrast = probe(scene.replace(environment=CubeMap(np.full_like(truth, 0.5))),
+                     "environment", views).contrast
+    return seen & (contrast >= RESOLVED_CONTRAST * POINT_CONTRAST), dominated
+
+
+def iteration_profile(scene, images, value, repeats: int = 3) -> dict:
+    """Seconds of one fit iteration's parts at the map ``value`` (every view, spp 1, the
+    fit's decorrelated L2 data term on log radiance, then one Adam step on θ): the first
+    call (compilation included) and the median of ``repeats`` warm ones, per part."""
+    from diffenv.fit.loss import decorrelated
+    targets = [mi.Float(np.asarray(image, np.float32).ravel()) for image in images]
+    optimiser = dr.opt.Adam(lr=0.05)
+    optimiser["theta"] = mi.TensorXf(np.log(value).astype(np.float32))
+    times = {"primal renders": [], "gradient renders (forward)": [], "backward": [],
+             "Adam step": []}
+    for run in range(repeats + 1):
+        theta = optimiser["theta"]
+        fitted = scene.replace(parameters={"environment": dr.exp(theta)})
+        marks = [time.perf_counter()]
+        with dr.suspend_grad():
+            primal = [render(fitted, spp=1, seed=1000 * run + c, camera=c, freeze=False)
+                      for c in range(len(images))]
+            dr.eval(primal)
+            dr.sync_thread()
+        marks.append(time.perf_counter())
+        loss = mi.Float(0.0)
+        for c, target in enumerate(targets):
+            image = render(fitted, spp=1, seed=1000 * run + 500 + c, camera=c, freeze=False)
+            dr.eval(image)
+            loss += dr.mean(dr.square(decorrelated(image, primal[c]).array - target))
+        dr.eval(loss)
+        dr.sync_thread()
+        marks.append(time.perf_counter())
+        dr.backward(loss)
+        dr.eval(dr.grad(theta))
+        dr.sync_thread()
+        marks.append(time.perf_counter())
+        optimiser.step()
+        dr.sync_thread()
+        marks.append(time.perf_counter())
+        for key, start, end in zip(times, marks, marks[1:]):
+            times[key].append(end - start)
+    return {key: (values[0], float(np.median(values[1:]))) for key, values in times.items()}
+
+
+def sky_fit(scene, images, truth, score, config, args):
     """One fit of the sky study; returns (tracker rows, result, peak RSS MiB)."""
-    score, _, _ = sky_scores(truth, seen, procedural.Sky().sun_direction)
     scene.environment = CubeMap(truth)
     tracker = ErrorTracker("environment", truth.shape, args.eval_every, score)
     reset_peak_rss()
@@ -231,8 +332,8 @@ def sky_name(args) -> str:
         "" if args.sky_alpha is None else f"_glossy{args.sky_alpha:g}")
 
 
-def sky_study(args, out):
-    """A 6×N² cube map of the procedural sky with its sun, from K views of a mirror sphere."""
+def sky_setup(args):
+    """The sky study's truth, scene, seen texels, targets and reference time (s)."""
     n, views, size = args.sky_resolution, args.sky_views, args.sky_size
     truth_map = procedural.bake(CubeMap, (6, n, n, 3), procedural.Sky())
     truth = np.asarray(truth_map.data.numpy()).reshape(truth_map.shape)
@@ -241,15 +342,18 @@ def sky_study(args, out):
     start = time.perf_counter()
     images = [Target(np.asarray(reference(scene, spp=args.sky_ref_spp, camera=c)), camera=c,
                      mask=rim_mask(scene.cameras[c], args.sky_rim)) for c in range(views)]
-    reference_time = time.perf_counter() - start
-    score, sky_count, sun_count = sky_scores(truth, seen, procedural.Sky().sun_direction)
+    return truth, scene, seen, images, time.perf_counter() - start
+
+
+def sky_header(args, seen, counts, flat, reference_time, glossy) -> list[str]:
+    """The sky study's description and the head of its table."""
+    n, (sky_count, sun_count) = args.sky_resolution, counts
     exclusion = sun_exclusion_degrees(n)
-    flat = score(np.full_like(truth, 0.5))
-    curves, lines = {}, [
+    lines = [
         f"Cube map 6×{n}² of `procedural.Sky()` (sun 2·10⁴ of radius 2°, sky 0.1–1), "
-        f"K = {views} views of a unit sphere ({sky_material(args).kind}"
+        f"K = {args.sky_views} views of a unit sphere ({sky_material(args).kind}"
         f"{'' if args.sky_alpha is None else f', GGX α = {args.sky_alpha}, unbiased estimator'}"
-        f"), {size}² each, targets by Mitsuba's "
+        f"), {args.sky_size}² each, targets by Mitsuba's "
         f"`path` integrator at {args.sky_ref_spp} spp (an envmap of {4 * n}×{8 * n}; "
         f"{reference_time:.0f} s for all views, not counted below). {args.sky_iterations} "
         f"iterations, lr {args.sky_lr}, log radiance, init 0.5, spp 1, decorrelated samples; "
@@ -261,42 +365,99 @@ def sky_study(args, out):
         f"scores {flat[0]:.1f} dB on it. The sky PSNR (the seen texels farther than "
         f"{exclusion:.1f}° from the sun, peak = their max) and the error of the "
         f"power within {exclusion:.1f}° of the sun are the informative scores (flat "
-        f"start: {flat[1]:.1f} dB, {100 * flat[2]:.0f} %).", "",
-        "| configuration | PSNR seen (dB) | sky PSNR (dB) | best sky PSNR (dB) | fall after "
-        "best (dB) | sun power error | unseen texels (moved) | wall time (s) | time to 32 dB "
-        "sky (s) | s / iteration | peak RSS (MiB) |", "|---" * 11 + "|"]
+        f"start: {flat[1]:.1f} dB, {100 * flat[2]:.0f} %)."]
+    extra = ""
+    if glossy is not None:
+        lines += ["", glossy]
+        extra = " resolved sky PSNR (dB) | unresolved sky PSNR, not sun-dominated (dB) |"
+    return lines + ["", "| configuration | PSNR seen (dB) | sky PSNR (dB) | best sky PSNR (dB) "
+                    "| fall after best (dB) | sun power error |" + extra + " unseen texels "
+                    "(moved) | wall time (s) | time to 32 dB sky (s) | s / iteration | peak "
+                    "RSS (MiB) |", "|---" * (11 + 2 * (glossy is not None)) + "|"]
+
+
+def sky_row(name, rows, result, truth, rss) -> str:
+    """One configuration's line of the sky table."""
+    value = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
+    unseen = result.unseen.get("environment")
+    moved = "n/a" if unseen is None else f"{int(unseen.sum())} " \
+        f"({int(np.any(np.abs(value[unseen] - 0.5) > 1e-6, axis=-1).sum())})"
+    reach = next((r[1] for r in rows if r[3] >= 32), math.nan)
+    per_iteration = (result.wall_times[-1] - result.wall_times[0]) / max(
+        result.iterations - 1, 1)
+    extra = "".join(f" {v:.2f} |" for v in rows[-1][5:])
+    return (f"| {name} | {rows[-1][2]:.2f} | {rows[-1][3]:.2f} | "
+            f"{max(r[3] for r in rows):.2f} | {best_drop(rows, 3):.2f} | "
+            f"{100 * rows[-1][4]:.1f} % |{extra} {moved} | {rows[-1][1]:.1f} | {reach:.1f} | "
+            f"{per_iteration:.3f} | {rss:.0f} |")
+
+
+def glossy_classes_text(classes, seen, counts) -> str:
+    """What :func:`glossy_texel_classes` found, for the results file."""
+    resolved, dominated = classes
+    return (f"Seen texels of a glossy fit, honestly: the views see every texel above only "
+            f"through GGX lobes ~15° wide (half width at half maximum of the reflected lobe at "
+            f"α = 0.2) except where a camera sees the sky directly beside the sphere. "
+            f"{int(resolved.sum())} of the {int(seen.sum())} seen texels are *resolved* "
+            f"(probe contrast ≥ {RESOLVED_CONTRAST:g} × a point footprint's, "
+            f"`glossy_texel_classes`); the others are constrained only as local averages. "
+            f"{int(dominated.sum())} seen texels are *sun-dominated* (more than "
+            f"{100 * SUN_DOMINATED_SHARE:.0f} % of the light in the pixels that see them "
+            f"comes from the sun zone): the data there measure the sun's blurred highlight, "
+            f"so they are in neither sky score. Sky texels: {counts[0]}.")
+
+
+def profile_lines(profile: dict, views: int) -> list[str]:
+    """The table of :func:`iteration_profile`."""
+    lines = ["", f"One iteration of the fit's work at the true map (every one of the {views} "
+             f"views, spp 1, decorrelated L2 on log radiance; `iteration_profile`):", "",
+             "| part | first call (s, compilation included) | warm (s, median of 3) |",
+             "|---|---|---|"]
+    lines += [f"| {key} | {first:.3f} | {warm:.3f} |" for key, (first, warm) in
+              profile.items()]
+    return lines
+
+
+def sky_study(args, out):
+    """A 6×N² cube map of the procedural sky with its sun, from K views of a mirror sphere."""
+    truth, scene, seen, images, reference_time = sky_setup(args)
+    sun_direction = procedural.Sky().sun_direction
+    glossy = None
+    classes = None
+    if args.sky_alpha is not None:
+        classes = glossy_texel_classes(scene, truth, seen, sun_zone(truth.shape, sun_direction),
+                                       [t.mask for t in images])
+    score, sky_count, sun_count = sky_scores(truth, seen, sun_direction, classes)
+    if classes is not None:
+        glossy = glossy_classes_text(classes, seen, (sky_count, sun_count))
+    curves, lines = {}, sky_header(args, seen, (sky_count, sun_count),
+                                   score(np.full_like(truth, 0.5)), reference_time, glossy)
     for name, config in SKY_CONFIGS.items():
         if args.sky_configs and name not in args.sky_configs:
             continue
-        rows, result, rss = sky_fit(scene, images, truth, seen, config, args)
+        rows, result, rss = sky_fit(scene, images, truth, score, config, args)
         curves[name] = rows
-        value = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
-        unseen = result.unseen.get("environment")
-        moved = "n/a" if unseen is None else f"{int(unseen.sum())} " \
-            f"({int(np.any(np.abs(value[unseen] - 0.5) > 1e-6, axis=-1).sum())})"
-        reach = next((t for _, t, _, p, _ in rows if p >= 32), math.nan)
-        per_iteration = (result.wall_times[-1] - result.wall_times[0]) / max(
-            result.iterations - 1, 1)
-        lines.append(f"| {name} | {rows[-1][2]:.2f} | {rows[-1][3]:.2f} | "
-                     f"{max(r[3] for r in rows):.2f} | {best_drop(rows, 3):.2f} | "
-                     f"{100 * rows[-1][4]:.1f} % | {moved} | {rows[-1][1]:.1f} | {reach:.1f} | "
-                     f"{per_iteration:.3f} | {rss:.0f} |")
+        lines.append(sky_row(name, rows, result, truth, rss))
         if len(curves) == 1:
+            value = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
             error = np.abs(np.log(value) - np.log(truth)) * seen[..., None]
             write_image(os.path.join(out, f"{sky_name(args)}_error.png"),
                         np.clip(CubeMap(error).to_cross() / 2, 0, 1), srgb=False)
-
     save_curves(os.path.join(out, f"{sky_name(args)}.png"), curves,
                 (3, "sky PSNR over seen texels (dB)"),
                 (2, "PSNR over seen texels, peak = sun (dB)"))
+    if args.sky_profile:
+        lines += profile_lines(iteration_profile(scene, [t.image for t in images], truth),
+                               len(images))
     lines += ["", f"`{sky_name(args)}.png`: the scores against wall time; "
               f"`{sky_name(args)}_error.png`: |log fit − log truth| of the first fit over "
               f"the seen texels as a cross (white = a factor e²).", "",
               "Scores against wall time:", "",
-              "| configuration | iteration | wall time (s) | PSNR seen (dB) | sky PSNR (dB) |",
-              "|---|---|---|---|---|"]
+              "| configuration | iteration | wall time (s) | PSNR seen (dB) | sky PSNR (dB) | "
+              "sun power error |", "|---|---|---|---|---|---|"]
     for name, rows in curves.items():
-        lines += [f"| {name} | {i} | {t:.1f} | {p:.2f} | {q:.2f} |" for i, t, p, q, _ in rows]
+        lines += [f"| {name} | {r[0]} | {r[1]:.1f} | {r[2]:.2f} | {r[3]:.2f} | "
+                  f"{100 * r[4]:.1f} % |" for r in rows]
     return lines
 
 
@@ -445,6 +606,10 @@ PEER_RUNS = {
         dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
              decorrelate=False), 1.0),
     "diffenv.fit defaults (coarse-to-fine, warmup_cosine, coverage floor and prior)": ({}, 1.0),
+    # The shortest set-up: the back-projection (two spp-1 passes) and no coverage probes.
+    "diffenv.fit, prb's settings, init targets": (
+        dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
+             init="targets"), 1.0),
     "diffenv.fit defaults, init targets (back-projection timed)": (dict(init="targets"), 1.0),
     "diffenv.fit defaults, init targets, 1/10 of the iterations": (dict(init="targets"), 0.1),
     "diffenv.fit defaults without the coverage prior": (dict(coverage_prior=None), 1.0),
@@ -488,8 +653,7 @@ def peer_study(args, out):
                      **{"init": 0.5, **config})
         curves[name], rss[name] = tracker.rows, peak_rss_mib()
         finals[name] = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
-    reference_name = "Mitsuba prb, mi.render under dr.freeze"
-    goal = curves[reference_name][-1][2]
+    goal = max(curves[name][-1][2] for name in PRB_RUNS)      # the peer at its best
     check = frozen_matches_plain(scene, images, truth, seen, args)
     lines = peer_tables(curves, finals, truth, seen, goal, views, args, rss, counts, check)
     lines += gradient_table(gradient_at_truth(scene, images, truth, args.gradient_seeds),
@@ -504,15 +668,19 @@ def _first_time(rows, goal: float) -> float:
     return next((t for _, t, p in rows if p >= goal), math.nan)
 
 
+#: The two prb set-ups; the peer at its best is whichever reaches a goal first.
+PRB_RUNS = ("Mitsuba prb, mi.render under dr.freeze", "Mitsuba prb, plain mi.render")
+
+
 def peer_tables(curves, finals, truth, seen, goal, views, args, rss, counts, check) -> list[str]:
     """The peer study's PSNR / time table and its error-by-row summary."""
     height = truth.shape[0]
     interior = np.zeros_like(seen)
     interior[1:-1] = seen[1:-1]        # without the pole rows (barely observed, see below)
-    reference = curves["Mitsuba prb, mi.render under dr.freeze"]
-    prb_total, prb_reach = reference[-1][1], _first_time(reference, goal)
-    best = max(p for _, _, p in reference)
-    prb_best = _first_time(reference, best)
+    prb_total = min(curves[name][-1][1] for name in PRB_RUNS)
+    prb_reach = min(_first_time(curves[name], goal) for name in PRB_RUNS)
+    best = max(p for name in PRB_RUNS for _, _, p in curves[name])
+    prb_best = min(_first_time(curves[name], best) for name in PRB_RUNS)
     lines = [f"Lat-long {height}×{2 * height} checker (`procedural.environment('checker', "
              f"squares=4)`, 0.05 / 1), K = {views} views of a unit mirror sphere at "
              f"{args.peer_size}², targets: Mitsuba's path tracer at {args.ref_spp} spp. Both "
@@ -521,10 +689,14 @@ def peer_tables(curves, finals, truth, seen, goal, views, args, rss, counts, che
              f"(max_depth 3), the `envmap` emitter's `data` as the parameter, its "
              f"`independent` sampler (at 1 spp every sampler draws one uniform sample per "
              f"pixel); frozen and plain prb agree to {check:.1e} after 3 iterations. PSNR over "
-             f"the {int(seen.sum())} seen texels (peak = the truth's max); the goal is frozen "
-             f"prb's final PSNR, {goal:.2f} dB, which it first reaches at {prb_reach:.1f} s "
-             f"(its run: {prb_total:.1f} s); a second goal is prb's best PSNR, {best:.2f} dB, "
-             f"first reached at {prb_best:.1f} s.", "",
+             f"the {int(seen.sum())} seen texels (peak = the truth's max); the goal is prb at "
+             f"its best: the higher final PSNR of its two set-ups, {goal:.2f} dB, first "
+             f"reached by either at {prb_reach:.2f} s (the faster run: {prb_total:.1f} s); a "
+             f"second goal is prb's best PSNR, {best:.2f} dB, first reached at "
+             f"{prb_best:.2f} s. Times are taken at every evaluation (`--eval-every`), the "
+             f"scoring's own time taken out; diffenv's clock starts at the `fit()` call "
+             f"(back-projection, probes and first-use tracing and compilation counted; the "
+             f"process's LLVM kernel cache on disk was warm for both tools).", "",
              "| method | iterations | final PSNR (dB) | best PSNR (dB) | fall after best (dB) | "
              "total time (s) | s / iteration | time to the goal (s) | prb's first time / "
              "this | prb's total time / this | time to prb's best (s) | prb's time to its "
@@ -534,9 +706,10 @@ def peer_tables(curves, finals, truth, seen, goal, views, args, rss, counts, che
         reach = _first_time(rows, goal)
         lines.append(f"| {name} | {counts[name]} | {rows[-1][2]:.2f} | "
                      f"{max(p for _, _, p in rows):.2f} | {best_drop(rows):.2f} | "
-                     f"{rows[-1][1]:.1f} | {rows[-1][1] / counts[name]:.3f} | {reach:.1f} | "
+                     f"{rows[-1][1]:.1f} | {rows[-1][1] / counts[name]:.3f} | {reach:.2f} | "
                      f"{prb_reach / reach:.1f}× | {prb_total / reach:.1f}× | "
-                     f"{_first_time(rows, best):.1f} | {prb_best / _first_time(rows, best):.1f}× | "
+                     f"{_first_time(rows, best):.2f} | "
+                     f"{prb_best / _first_time(rows, best):.1f}× | "
                      f"{psnr(finals[name], truth, interior):.2f} | {rss[name]:.0f} |")
     lines += ["", "Mean |fitted − truth| by texel rows (averaged over columns and channels):",
               "", "| method | pole rows 0 and H − 1 | rows 1..H−2 | worst texel |",
@@ -662,6 +835,8 @@ def main(argv=None) -> int:
                         help="mask out sphere pixels whose normal is beyond this angle (°)")
     parser.add_argument("--sky-alpha", type=float, default=None,
                         help="a GGX rough mirror of this alpha instead of the mirror")
+    parser.add_argument("--sky-profile", action="store_true",
+                        help="time one iteration's parts (forward, backward, Adam)")
     parser.add_argument("--sky-configs", nargs="+", default=None,
                         help="run only these of SKY_CONFIGS (their names)")
     parser.add_argument("-o", "--output", default=str(RESULTS))

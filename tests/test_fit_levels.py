@@ -303,6 +303,13 @@ def test12_init_from_targets():
     seen = texel_coverage(scene)
     np.testing.assert_allclose(start[seen], 0.7, rtol=1e-5)
     np.testing.assert_allclose(start[~seen], target.mean(), rtol=1e-5)
+    # At spp 1 (what fit() uses by default) both passes share their samples too: still an
+    # exact average where those samples reach (rtol: float32 sums of ~10² weights).
+    start = backproject(scene, "environment", views, spp=1)
+    seen = texel_coverage(scene, spp=1)
+    assert seen.any()
+    np.testing.assert_allclose(start[seen], 0.7, rtol=1e-5)
+    np.testing.assert_allclose(start[~seen], target.mean(), rtol=1e-5)
     losses = {}
     for init in ("targets", 0.2):
         losses[init] = fit(scene, [target], iterations=1, init=init, comparison=False).losses[0]

@@ -154,7 +154,7 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         views_per_iteration (int | None): targets per iteration (a seeded subset); None = all.
         init: start value per parameter (or a dict by name): "scene" (the map's data), a
             number, a file (.npy of the exact tensor, or an image; cube maps as a cross), an
-            array, or "targets" (environments: :func:`diffenv.fit.coverage.backproject`).
+            array, or "targets" (environments: :func:`~.coverage.backproject` at ``spp``).
         parameterization (str | dict): "auto", "log" or "linear" (:mod:`diffenv.fit.params`).
         smoothness: None or ("tv" | "laplacian", weight), or a dict by name.
         schedule: "warmup_cosine" (per level), "constant", "cosine", "exponential" or
@@ -199,7 +199,8 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
     bounds = Bounds.checked(OWNER, radiance_range, height_bound)
     views = build_views(OWNER, scene, targets, optimisation.loss)
     fitted = build_parameters(OWNER, scene, params, lr, init, parameterization, smoothness,
-                              bounds, lambda name: backproject(scene, name, views))
+                              bounds, lambda name: backproject(scene, name, views,
+                                                                  optimisation.spp))
     run = _Run.start(scene, fitted, views, optimisation, reporting, bounds, started)
     try:
         for iteration in range(run.completed, optimisation.iterations):

@@ -183,11 +183,13 @@ def probe(scene, name: str, views) -> Probes:
                   ratio.reshape(texel_shape), unseen.reshape(texel_shape))
 
 
-def backproject(scene, name: str, views) -> np.ndarray:
+def backproject(scene, name: str, views, spp: int = COVERAGE_SPP) -> np.ndarray:
     """The back-projected targets (module docstring) for the environment ``name`` of
-    ``scene``, shaped like its data; texels no view sees get the mean of the targets."""
-    ones = _weighted_gradient(scene, name, views, lambda view, width: 1.0, 0)
-    weighted = _weighted_gradient(scene, name, views, lambda view, width: view.target, 0)
+    ``scene``, shaped like its data; texels no view sees get the mean of the targets. Both
+    passes use the same ``spp`` samples (seed 0), so the ratio weighs each texel's pixels
+    consistently at any spp; :func:`diffenv.fit.fit` samples them as its iterations do."""
+    ones = _weighted_gradient(scene, name, views, lambda view, width: 1.0, 0, spp)
+    weighted = _weighted_gradient(scene, name, views, lambda view, width: view.target, 0, spp)
     seen = ones > 0
     fallback = float(np.mean([np.mean(view.target.numpy()) for view in views]))
     return np.where(seen, weighted / np.where(seen, ones, 1.0), fallback)
