@@ -19,9 +19,9 @@ shading's uniform numbers, freezing); the sampling and estimator code is the lib
   its bright set, texel cells);
 * *no splitting / splitting ×2 / ×4*: one, two or four shading samples (each a BSDF and a
   bright-set sample) per camera sample for every material (the default chooses per
-  material: 4 BSDF and 2 bright-set samples for rough conductors with α < 0.1, 2 and 2 for
-  wider lobes, 1 and 1 for diffuse);
-* *a bright sample per BSDF sample*: the default's splits, as many bright-set samples;
+  material: 4 for rough conductors with α < 0.1, 2 for wider lobes, 1 for diffuse);
+* *half the bright samples on narrow lobes*: 2 bright-set samples with the 4 BSDF samples of
+  a rough conductor with α < 0.1 (the estimator's ``light_samples``, counted MIS weights);
 * *bright cells k = 4*: the bright set's cells at 4 × 4 per texel instead of the default;
 * *map's own lookup* (instead of the bordered cube faces); *not frozen*; *plain masks*: every
   lane runs every object's shading (no symbolic conditional, :mod:`diffenv.render.conditional`).
@@ -69,7 +69,7 @@ def _random_pairs(surface, splits):
 
 @contextlib.contextmanager
 def variant(lights=None, splits=None, random=False, own_lookup=False, unfrozen=False,
-            plain=False, light_per_split=False):
+            plain=False, narrow_light_samples=None):
     """Render with one ingredient changed (module docstring); restores everything after."""
     original = (render_module.prepare_sampled_lighting, sampled._pairs,
                 render_module.frozen_render, sampled.CONDUCTOR_LIGHT_SAMPLES)
@@ -87,8 +87,9 @@ def variant(lights=None, splits=None, random=False, own_lookup=False, unfrozen=F
     render_module.prepare_sampled_lighting = prepare
     if random:
         sampled._pairs = _random_pairs
-    if light_per_split:
-        sampled.CONDUCTOR_LIGHT_SAMPLES = sampled.CONDUCTOR_SPLITS
+    if narrow_light_samples is not None:
+        sampled.CONDUCTOR_LIGHT_SAMPLES = (narrow_light_samples,
+                                           sampled.CONDUCTOR_LIGHT_SAMPLES[1])
     if unfrozen:      # traced every call, with everything else as the default does it
         render_module.frozen_render = lambda body, state, seed, freeze=True: original[2](
             body, state, seed, freeze=False)
@@ -125,7 +126,7 @@ VARIANTS = (
     ("no splitting", {"splits": 1}),
     ("splitting ×2", {"splits": 2}),
     ("splitting ×4", {"splits": 4}),
-    ("a bright sample per BSDF sample", {"light_per_split": True}),
+    ("half the bright samples on narrow lobes", {"narrow_light_samples": 2}),
     ("bright cells k = 4", {"lights": _coarse_bright}),
     ("map's own lookup", {"own_lookup": True}),
     ("not frozen", {"unfrozen": True}),
@@ -138,6 +139,10 @@ def measure(args) -> list[dict]:
     for name in SCENES:
         scene = prepared_scene(name, None, args.size)
         truth, noise, _ = reference_halves(scene, args.reference_spp, seed=7)
+        # untimed: the first variant timed after loading a scene was measured slow (up to
+        # 1.8× its own later runs), which would have skewed every ratio of the table
+        for spp in args.spp:
+            warm_time(lambda seed, spp=spp: render(scene, spp=spp, seed=seed), args.repeats)
         for label, options in VARIANTS:
             with variant(**options):
                 for spp in args.spp:

@@ -43,9 +43,10 @@ DEFAULT_SPLITS = None
 #: the variance is, and splitting it is cheaper than more camera rays; wider lobes gain less.
 NARROW_ALPHA = 0.1
 CONDUCTOR_SPLITS = (4, 2)       # (α < NARROW_ALPHA, otherwise)
-#: Bright-set samples per camera sample of a rough conductor (at most its splits): a narrow
-#: lobe meets the sun in few pixels, and a sun sample anywhere else is work for nothing.
-CONDUCTOR_LIGHT_SAMPLES = (2, 2)
+#: Bright-set samples per camera sample of a rough conductor (at most its splits). Half as
+#: many on narrow lobes (which meet the sun in few pixels) cost more error than they saved
+#: time at 1–4 spp, so each BSDF sample has one.
+CONDUCTOR_LIGHT_SAMPLES = CONDUCTOR_SPLITS
 #: A diffuse surface's error is mostly its pixel footprint (bump detail, silhouettes), which
 #: only more camera samples reduce.
 DIFFUSE_SPLITS = 1
