@@ -139,8 +139,8 @@ def measure(args) -> list[dict]:
     for name in SCENES:
         scene = prepared_scene(name, None, args.size)
         truth, noise, _ = reference_halves(scene, args.reference_spp, seed=7)
-        # untimed: the first variant timed after loading a scene was measured slow (up to
-        # 1.8× its own later runs), which would have skewed every ratio of the table
+        # untimed: the first variant timed after loading a scene measured slower than the
+        # same configuration later in the table, which skewed every ratio against it
         for spp in args.spp:
             warm_time(lambda seed, spp=spp: render(scene, spp=spp, seed=seed), args.repeats)
         for label, options in VARIANTS:

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from diffenv import procedural
-from diffenv import reference as ref
 from diffenv.errors import SceneError
 from diffenv.maps import CubeMap, LatLongMap
 from diffenv.render import frozen, render
@@ -27,7 +26,7 @@ from diffenv.scene import Camera, Material, Scene, SceneObject
 from diffenv.scene_toml import load_scene, scene_from_dict
 from diffenv.shading import HeightMap
 from diffenv.testing import texel_gradients
-from diffenv.testing.montecarlo import block_agreement
+from diffenv.testing.montecarlo import block_agreement, diffenv_runs, mitsuba_runs
 from diffenv.testing.gradients import steepest_texel_gradients
 
 from test_sampling import t_two_sided_p
@@ -49,15 +48,15 @@ def sky():
                            procedural.Sky(sun_direction=SUN, sun_angular_radius=6.0))
 
 
-def _scene(env, material, size=16, bump=None, estimator="unbiased"):
+def _scene(env, material, size=16, bump=None, estimator="unbiased", bounces=1):
     camera = Camera(origin=(0.0, 0.0, 4.0), fov=30.0, width=size, height=size)
     return Scene([camera], [SceneObject("sphere", material, bump=bump)], environment=env,
-                 bounces=1, estimator=estimator)
+                 bounces=bounces, estimator=estimator)
 
 
-def _dimples():
+def _dimples(scale=0.02):
     return HeightMap(procedural.dimples(64, count=60, radius=0.08, seed=3).astype(np.float32),
-                     scale=0.02)
+                     scale=scale)
 
 
 MATERIALS = {
@@ -85,7 +84,7 @@ def test_expectation_matches_mitsuba_under_the_sun(sky, kind):
     A 1 % error in the estimate fails it."""
     material, bumped = MATERIALS[kind]
     scene = _scene(sky, material, bump=_dimples() if bumped else None)
-    ours, theirs = _runs(scene)
+    ours, theirs = _ours(scene), _theirs(scene)
     p_pixels, tests = _p_value(ours, theirs)
     sidak = 1 - (1 - ALPHA) ** (1 / tests)
     assert p_pixels > sidak, (p_pixels, sidak)
@@ -95,36 +94,33 @@ def test_expectation_matches_mitsuba_under_the_sun(sky, kind):
     assert ours.mean() > 0.5       # lit: the test compares something
 
 
-def _runs(scene, runs=32, spp=128):
-    """``runs`` renders of ``spp`` by diffenv and by the scene's reference, float64."""
-    mitsuba = ref.build_scenes(scene, scene.camera(0).sensor_dict(spp))
-    ours = np.stack([np.asarray(render(scene, spp=spp, seed=s)) for s in range(runs)])
-    theirs = np.stack([ref.render_parts(mitsuba, spp, seed=1000 + s) for s in range(runs)])
-    return ours.astype(np.float64), theirs.astype(np.float64)
+def _ours(scene, runs=32, spp=128):
+    """``runs`` renders of ``spp`` by diffenv, float64."""
+    return diffenv_runs(lambda seed: render(scene, spp=spp, seed=seed), runs).astype(np.float64)
+
+
+def _theirs(scene, runs=32, spp=128):
+    """``runs`` renders of ``spp`` of the scene's reference by Mitsuba, float64."""
+    return mitsuba_runs(scene, spp, runs).astype(np.float64)
 
 
 @pytest.mark.slow
-def test_a_closed_bump_mapped_sphere_leaks_no_light_into_its_reference():
+def test_a_closed_bump_mapped_sphere_leaks_no_light_into_its_reference(sky):
     """Steep bumps on a lone sphere with the default ``bounces``: the reference path tracer
     stops at max_depth 2, where it agrees with the estimator (same test as above). At
     max_depth 9 Mitsuba's ``bumpmap`` lets rays through the closed surface where the bumped
     normal leans past the geometric one, and light leaks in and out: the same test fails
-    (seeded: p ≈ 1e-8 against a Šidák bound of ~1e-6), which is why the default is 2."""
-    env = procedural.bake(LatLongMap, (32, 64, 3),
-                          procedural.Sky(sun_direction=SUN, sun_angular_radius=6.0))
-    bump = HeightMap(procedural.dimples(64, count=60, radius=0.08, seed=3).astype(np.float32),
-                     scale=0.1)
-    material = Material("diffuse", color=(0.7, 0.6, 0.5), lit_by="environment")
-    camera = Camera(origin=(0.0, 0.0, 4.0), fov=30.0, width=16, height=16)
-    scene = Scene([camera], [SceneObject("sphere", material, bump=bump)], environment=env)
+    (seeded), which is why the default is 2. 64 renders of 128 spp each (twice the test
+    above's: the leak is a few pixels of the rim)."""
+    material, _ = MATERIALS["bumped diffuse"]
+    scene = _scene(sky, material, bump=_dimples(scale=0.1), bounces=Scene([], []).bounces)
     assert scene.bounces == 8 and max_depth(scene) == 2
-    ours, theirs = _runs(scene)
+    ours, theirs = _ours(scene, runs=64), _theirs(scene, runs=64)
     p_pixels, tests = _p_value(ours, theirs)
     sidak = 1 - (1 - ALPHA) ** (1 / tests)
     assert p_pixels > sidak, (p_pixels, sidak)
     scene.reference = dataclasses.replace(scene.reference, max_depth=9)
-    _, leaking = _runs(scene)
-    assert _p_value(ours, leaking)[0] < sidak
+    assert _p_value(ours, _theirs(scene, runs=64))[0] < sidak
 
 
 @pytest.mark.parametrize("kind", ["rough_mirror", "diffuse"])

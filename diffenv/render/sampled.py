@@ -50,20 +50,17 @@ CONDUCTOR_LIGHT_SAMPLES = CONDUCTOR_SPLITS
 #: A diffuse surface's error is mostly its pixel footprint (bump detail, silhouettes), which
 #: only more camera samples reduce.
 DIFFUSE_SPLITS = 1
-DIFFUSE_LIGHT_SAMPLES = 1
 
 
 @dataclass(frozen=True)
 class SampledLighting:
     """What the unbiased shading functions read: the environment's radiance (the map's
     lookup, :class:`~diffenv.sampling.texels.Radiance`), the light techniques and the
-    splitting: BSDF and light samples per camera sample (None: :func:`splits_for` each
-    material; ``light_samples`` None: as many as ``splits``)."""
+    splitting (None: :func:`splits_for` each material)."""
 
     radiance: Radiance
     lights: tuple
     splits: int | None = DEFAULT_SPLITS
-    light_samples: int | None = None
 
 
 def splits_for(lighting: SampledLighting, group: Group, conductor: bool) -> tuple[int, int]:
@@ -72,9 +69,9 @@ def splits_for(lighting: SampledLighting, group: Group, conductor: bool) -> tupl
     :data:`CONDUCTOR_LIGHT_SAMPLES` by the group's narrowest lobe, or :data:`DIFFUSE_SPLITS`.
     Measured on the seed scenes at equal time (experiments/unbiased_proto.py)."""
     if lighting.splits is not None:
-        return lighting.splits, lighting.light_samples or lighting.splits
+        return lighting.splits, lighting.splits
     if not conductor:
-        return DIFFUSE_SPLITS, DIFFUSE_LIGHT_SAMPLES
+        return DIFFUSE_SPLITS, DIFFUSE_SPLITS
     narrow = 0 if min(float(o.material.alpha) for o in group.objects) < NARROW_ALPHA else 1
     return CONDUCTOR_SPLITS[narrow], CONDUCTOR_LIGHT_SAMPLES[narrow]
 
