@@ -266,6 +266,21 @@ def prb_peer_fit(scene, images, sets, truth, score, args, frozen: bool):
     return rows
 
 
+#: diffenv's runs of the peer study: (label, configuration, share of prb's iterations, init);
+#: init "targets" is photometric stereo (diffenv.fit.photometric), timed as part of the fit.
+PEER_RUNS = (
+    ("diffenv.fit, prb's settings", "former", 1.0, 0.0),
+    ("diffenv.fit defaults", "defaults", 1.0, 0.0),
+    ("diffenv.fit defaults, 1/4 of the iterations", "defaults", 0.25, 0.0),
+    ("diffenv.fit defaults, 1/10 of the iterations", "defaults", 0.1, 0.0),
+    ("diffenv.fit, prb's settings, init targets (photometric stereo)", "former", 1.0,
+     "targets"),
+    ("diffenv.fit defaults, init targets (photometric stereo)", "defaults", 1.0, "targets"),
+    ("diffenv.fit defaults, init targets, 1/10 of the iterations", "defaults", 0.1,
+     "targets"),
+)
+
+
 def peer_study(args) -> list[str]:
     """The orange's height map from the light sets: diffenv.fit against Mitsuba prb."""
     peer = argparse.Namespace(**{**vars(args), "resolution": args.peer_height,
@@ -285,17 +300,12 @@ def peer_study(args) -> list[str]:
             curves[name], counts[name] = None, f"failed: {str(error).splitlines()[0][:80]}"
     targets = [Target(image, camera=0, lights=lights) for image, lights in zip(images, sets)]
     bump = scene.objects[0].bump
-    for label, config, share in (("diffenv.fit, prb's settings", "former", 1.0),
-                                 ("diffenv.fit defaults", "defaults", 1.0),
-                                 ("diffenv.fit defaults, 1/4 of the iterations", "defaults",
-                                  0.25),
-                                 ("diffenv.fit defaults, 1/10 of the iterations", "defaults",
-                                  0.1)):
+    for label, config, share, init in PEER_RUNS:
         bump.data = mi.TensorXf(truth)
         counts[label] = max(1, int(round(share * args.peer_iterations)))
         tracker = ErrorTracker("objects.0.bump", truth.shape, args.eval_every, score)
         fit(scene, targets, params=["objects.0.bump"], iterations=counts[label],
-            lr=args.peer_lr, init=0.0, spp=args.peer_spp, callback=tracker,
+            lr=args.peer_lr, init=init, spp=args.peer_spp, callback=tracker,
             log_interval=args.eval_every,
             **CONFIGS[config])
         curves[label] = tracker.rows
@@ -326,7 +336,9 @@ def peer_tables(curves, counts, args, shape, lights, flat, check) -> list[str]:
              f"map {shape[0]}×{shape[1]}, {lights} point lights on a ring (elevation "
              f"{args.light_elevation}°), one camera at {args.peer_size}², targets by Mitsuba's "
              f"path tracer with `bumpmap` at {args.ref_spp} spp. Both tools: Adam lr "
-             f"{args.peer_lr}, β = (0.9, 0.999), init flat, spp {args.peer_spp} per target and "
+             f"{args.peer_lr}, β = (0.9, 0.999), init flat (diffenv's *init targets* rows: "
+             f"photometric stereo from the same targets, its time counted), spp "
+             f"{args.peer_spp} per target and "
              f"iteration, L2. Mitsuba: prb (max_depth 2), the `bumpmap` BSDF's nested texture "
              f"`data` as the parameter, one point light moved to each target's position. Goal "
              f"(the peer at its best): the lower final mean normal error of the two prb runs, "

@@ -1,7 +1,7 @@
 """What each ingredient of the unbiased estimator buys: relMSE and warm time, one at a time.
 
     python -m experiments.unbiased_proto [--size 128] [--reference-spp 32768] [--seeds 3]
-        [--repeats 5] [--spp 16 64]
+        [--repeats 5] [--spp 16 64] [--scenes NAME ...] [--variants INDEX ...]
 
 Scenes: glossy_sphere_a005, glossy_sphere_a02 and orange_sky under the seed sky (sun 2·10⁴), prepared as in
 :mod:`experiments.estimators` (so the cached reference, Mitsuba ``independent`` in two halves,
@@ -134,16 +134,27 @@ VARIANTS = (
 )
 
 
+def chosen_variants(args) -> tuple:
+    """The default and the variants ``--variants`` names (all without it)."""
+    if args.variants is None:
+        return VARIANTS
+    for index in args.variants:
+        if not 0 <= index < len(VARIANTS):
+            raise SystemExit(f"--variants: {index} is not an index of the {len(VARIANTS)} "
+                             f"variants (0 … {len(VARIANTS) - 1})")
+    return (VARIANTS[0],) + tuple(VARIANTS[i] for i in sorted(set(args.variants)) if i)
+
+
 def measure(args) -> list[dict]:
     rows = []
-    for name in SCENES:
+    for name in args.scenes:
         scene = prepared_scene(name, None, args.size)
         truth, noise, _ = reference_halves(scene, args.reference_spp, seed=7)
         # untimed: the first variant timed after loading a scene measured slower than the
         # same configuration later in the table, which skewed every ratio against it
         for spp in args.spp:
             warm_time(lambda seed, spp=spp: render(scene, spp=spp, seed=seed), args.repeats)
-        for label, options in VARIANTS:
+        for label, options in chosen_variants(args):
             with variant(**options):
                 for spp in args.spp:
                     def call(seed, spp=spp):
@@ -164,14 +175,14 @@ def markdown(rows: list, args) -> str:
              f"({args.clock_phrase}); "
              f"*error × time*: relative to the default at the same spp (< 1: the variant is "
              f"better per unit of time at equal error when the error falls as 1/time).", ""]
-    for name in SCENES:
+    for name in args.scenes:
         mine = [r for r in rows if r["scene"] == name]
         lines += [f"### {name} (ref. noise {mine[0]['reference_noise']:.2e})", "",
                   "| variant | " + " | ".join(f"relMSE {s} spp | time {s} spp (s) | error × "
                                               f"time {s} spp" for s in args.spp) + " |",
                   "|---|" + "---:|---:|---:|" * len(args.spp)]
         default = {r["spp"]: r for r in mine if r["variant"] == VARIANTS[0][0]}
-        for label, _ in VARIANTS:
+        for label, _ in chosen_variants(args):
             cells = []
             for spp in args.spp:
                 r = next(x for x in mine if x["variant"] == label and x["spp"] == spp)
@@ -190,6 +201,10 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--spp", type=int, nargs="+", default=[16, 64])
+    parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
+    parser.add_argument("--variants", type=int, nargs="+", default=None,
+                        help="indices into the table of variants (0, the default, is always "
+                             "measured: the ratios are against it)")
     add_clock_options(parser)
     parser.add_argument("-o", "--out", default=str(RESULTS))
     args = parser.parse_args(argv)

@@ -2,7 +2,7 @@
 
 The resampling between levels keeps a map's values; unseen texels never move; the default
 schedule ends lower than a constant rate; a fit interrupted at a level change resumes
-exactly; init="targets" back-projects the targets.
+exactly; init="targets" back-projects the targets (heights: tests/test_fit_photometric.py).
 """
 
 import json
@@ -314,9 +314,14 @@ def test12_init_from_targets():
     for init in ("targets", 0.2):
         losses[init] = fit(scene, [target], iterations=1, init=init, comparison=False).losses[0]
     assert losses["targets"] < losses[0.2] / 100, losses
-    with pytest.raises(ValueError, match="init 'targets'"):
-        quad = scene_from_dict({"camera": MIRROR["camera"], "objects": [
-            {"shape": "rectangle", "material": "diffuse", "bump": {"pattern": "bumps"}}]})
+    # a height map starts from photometric stereo (tests/test_fit_photometric.py), which
+    # needs the targets' lights: a quad under none is refused by name
+    quad = scene_from_dict({"camera": MIRROR["camera"], "objects": [
+        {"shape": "rectangle", "material": "diffuse", "bump": {"pattern": "bumps"}}]})
+    with pytest.raises(ValueError, match="target 0 is lit by no light"):
+        fit(quad, [target], params=["objects.0.bump"], init="targets")
+    quad.objects[0].bump = NormalMap(np.full((4, 4, 3), 0.5, np.float32))
+    with pytest.raises(ValueError, match="init 'targets'.*normal map"):
         fit(quad, [target], params=["objects.0.bump"], init="targets")
 
 

@@ -20,7 +20,9 @@ One job per module:
 * :mod:`~diffenv.fit.checkpoint`: the optimiser (Adam's state) and ``checkpoint.npz``;
 * :mod:`~diffenv.fit.history`: the loss history, read back in batches;
 * :mod:`~diffenv.fit.outputs`: the files of ``output_dir``;
-* :mod:`~diffenv.fit.coverage`: :func:`texel_coverage` and the coverage-scaled steps;
+* :mod:`~diffenv.fit.coverage`: :func:`texel_coverage`, the coverage-scaled steps and the
+  back-projected start of an environment (``init="targets"``);
+  :mod:`~diffenv.fit.photometric`: the photometric-stereo start of a height map;
   :mod:`~diffenv.fit.prior`: the coverage-weighted diffusion prior;
 * :mod:`~diffenv.fit.command`: the ``diffenv fit`` subcommand.
 
@@ -49,6 +51,7 @@ from .coverage import backproject, texel_coverage
 from .history import History
 from .loss import GRADIENT_LIMIT, LOSSES, data_loss, decorrelated, guard_gradient
 from .outputs import write_outputs
+from .photometric import photometric_heights
 from .params import (PARAMETERIZATIONS, SMOOTHNESS, Bounds, Parameter, build_parameters,
                      resolve_parameter, scene_maps, smoothness_loss)
 from .prior import DEFAULT_RATE
@@ -154,7 +157,9 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         views_per_iteration (int | None): targets per iteration (a seeded subset); None = all.
         init: start value per parameter (or a dict by name): "scene" (the map's data), a
             number, a file (.npy of the exact tensor, or an image; cube maps as a cross), an
-            array, or "targets" (environments: :func:`~.coverage.backproject` at ``spp``).
+            array, or "targets" (environments: :func:`~.coverage.backproject` at ``spp``;
+            height maps of diffuse objects under lights: photometric stereo,
+            :func:`~.photometric.photometric_heights`).
         parameterization (str | dict): "auto", "log" or "linear" (:mod:`diffenv.fit.params`).
         smoothness: None or ("tv" | "laplacian", weight), or a dict by name.
         schedule: "warmup_cosine" (per level), "constant", "cosine", "exponential" or
@@ -199,8 +204,8 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
     bounds = Bounds.checked(OWNER, radiance_range, height_bound)
     views = build_views(OWNER, scene, targets, optimisation.loss)
     fitted = build_parameters(OWNER, scene, params, lr, init, parameterization, smoothness,
-                              bounds, lambda name: backproject(scene, name, views,
-                                                                  optimisation.spp))
+                              bounds, lambda name: _from_targets(scene, name, views,
+                                                                 optimisation.spp))
     run = _Run.start(scene, fitted, views, optimisation, reporting, bounds, started)
     try:
         for iteration in range(run.completed, optimisation.iterations):
@@ -209,6 +214,14 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
     finally:
         result = run.finish()
     return result
+
+
+def _from_targets(scene, name: str, views, spp: int) -> np.ndarray:
+    """The map ``init="targets"`` starts ``name`` from: the back-projected targets for an
+    environment, photometric stereo for a height map."""
+    if resolve_parameter(scene, name)[1] == "height":
+        return photometric_heights(scene, name, views)
+    return backproject(scene, name, views, spp)
 
 
 @dataclass

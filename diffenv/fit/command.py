@@ -63,7 +63,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init", default="scene",
                         help="scene (the scene's map) | constant (environment: the targets' "
                              "mean; heights: 0) | targets (environment: the targets "
-                             "back-projected) | a number | a file (.npy, .exr)")
+                             "back-projected; heights: photometric stereo) | a number | a "
+                             "file (.npy, .exr)")
     parser.add_argument("--parameterization", choices=PARAMETERIZATIONS, default="auto",
                         help="log or linear texels (auto: log for environments)")
     parser.add_argument("--smoothness", default=None, help="tv[:WEIGHT] or laplacian[:WEIGHT]")

@@ -177,9 +177,10 @@ def _initial_value(owner: str, name: str, init, kind: str, current: mi.TensorXf,
     if isinstance(init, str) and init == "scene":
         array = np.asarray(current.numpy(), dtype=np.float32).reshape(shape)
     elif isinstance(init, str) and init == "targets":
-        if kind != "environment" or from_targets is None:
-            raise ValueError(f"{owner}: init 'targets' (the back-projected targets) is for "
-                             f"environment maps; {name!r} is a {kind} map")
+        if kind not in ("environment", "height") or from_targets is None:
+            raise ValueError(f"{owner}: init 'targets' (back-projected targets, photometric "
+                             f"stereo) is for environment and height maps; {name!r} is a "
+                             f"{kind} map")
         array = np.asarray(from_targets(name), dtype=np.float32).reshape(shape)
     elif isinstance(init, (str, Path)):
         array = _read_init_file(owner, name, Path(init), kind, shape)
@@ -252,7 +253,8 @@ def build_parameters(owner: str, scene, names, lr, init, parameterization, smoot
     """The checked :class:`Parameter` of every name (each argument: a value or a dict by name).
 
     ``from_targets(name)`` gives the initial map of ``init="targets"``
-    (:func:`diffenv.fit.coverage.backproject`).
+    (:func:`diffenv.fit.coverage.backproject` for environments,
+    :func:`diffenv.fit.photometric.photometric_heights` for height maps).
 
     Raises:
         ValueError, TypeError, FileNotFoundError: see :func:`diffenv.fit.fit`.

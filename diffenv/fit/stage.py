@@ -12,8 +12,12 @@ exactly the stage an uninterrupted one had:
   (so they do not depend on how far the fit has come), and from them the step scales
   (:func:`diffenv.fit.coverage.scales_of`) and the prior's step
   (:func:`diffenv.fit.prior.build_diffusion`);
-* the optimiser: fresh Adam, started from the previous level's θ resampled onto this grid,
-  except that unseen texels start (and stay) at the level's initial θ.
+* the optimiser: fresh Adam, started from the previous level's θ resampled onto this grid
+  plus the detail of the initial θ that the previous grid could not hold (this level's
+  initial θ minus the previous level's, resampled): a coarse level corrects the low
+  frequencies of an informative start (``init="targets"``) and keeps its fine ones, and a
+  constant or smooth start, which has no such detail, is resampled as it is; unseen texels
+  start (and stay) at the level's initial θ.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ class Stage:
     scales: dict                   # name -> θ-shaped mi.TensorXf of step scales, or None
     unseen: dict                   # name -> bool mask (data shape without channels), or None
     diffusion: dict                # name -> prior.Diffusion, or None
+    detail: dict                   # name -> full-resolution θ detail the level cannot hold
 
 
 def _broadcast(mask: np.ndarray, shape: tuple) -> np.ndarray:
@@ -95,23 +100,34 @@ def build_stage(level: int, full: list[Parameter], plan: LevelPlan, held, views,
         thetas = previous.optimiser.thetas()
         start = {}
         for old, p in zip(previous.params, params):
-            value = np.asarray(resample(old.map, dr.detach(thetas[old.name]), p.shape).numpy(),
-                               np.float32).reshape(p.shape)
+            value = _upsampled(old, dr.detach(thetas[old.name]), p.shape)
+            value = value + (p.initial - _upsampled(old, old.initial, p.shape))
             value = np.clip(value, p.low, p.high)
             if unseen[p.name] is not None:
                 value = np.where(_broadcast(unseen[p.name], p.shape), p.initial, value)
             start[p.name] = value.astype(np.float32)
     optimiser = Optimiser(params, optimisation.beta_1, optimisation.beta_2, start)
-    return Stage(level, params, optimiser, scales, unseen, diffusion)
+    detail = {}
+    for p, f in zip(params, full):
+        detail[p.name] = None if p.shape == f.shape else \
+            mi.TensorXf(f.initial - _upsampled(p, p.initial, f.shape))
+    return Stage(level, params, optimiser, scales, unseen, diffusion, detail)
+
+
+def _upsampled(param: Parameter, theta, shape: tuple) -> np.ndarray:
+    """θ of ``param``'s level resampled onto ``shape`` (numpy, float32)."""
+    return np.asarray(resample(param.map, theta, shape).numpy(), np.float32).reshape(shape)
 
 
 def full_resolution(stage: Stage, full: list[Parameter]) -> dict:
     """The map tensor of every parameter at its full resolution (detached): the stage's θ,
-    resampled when the stage is a coarser level."""
+    resampled when the stage is a coarser level, plus the start's detail that level cannot
+    hold (what the next level starts from, and what a fit stopped now returns)."""
     thetas, values = stage.optimiser.thetas(), {}
     for p, f in zip(stage.params, full):
         theta = dr.detach(thetas[p.name])
         if p.shape != f.shape:
-            theta = resample(f.map, theta, f.shape)
+            theta = dr.clip(resample(f.map, theta, f.shape) + stage.detail[p.name],
+                            f.low, f.high)
         values[p.name] = dr.detach(f.value(theta))
     return values
