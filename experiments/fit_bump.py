@@ -68,10 +68,12 @@ LIGHT = Light("point", position=(1.5, 1.0, 1.5), intensity=(6.0, 6.0, 6.0))
 CONFIGS = {
     "defaults": {},
     "former": dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None),
+    "photometric": dict(init="targets"),
 }
 CONFIG_NAMES = {"defaults": "defaults (coarse-to-fine, warmup_cosine, coverage floor and "
                             "prior)",
-                "former": "former defaults (one level, constant lr, plain Adam)"}
+                "former": "former defaults (one level, constant lr, plain Adam)",
+                "photometric": "defaults from the photometric-stereo start (init targets)"}
 SOURCES = ("mitsuba bumpmap", "mitsuba displaced", "diffenv")
 
 
@@ -186,9 +188,10 @@ def run_scene(name, builder, args):
                                    lambda value: errors(value, truth, seen, scale, du_length,
                                                         dv_length))
             reset_peak_rss()
+            settings = {"init": 0.0, **CONFIGS[config]}
             result = fit(scene, targets, params=["objects.0.bump"], iterations=args.iterations,
-                         lr=args.lr, init=0.0, spp=args.spp, callback=tracker,
-                         log_interval=args.eval_every, **CONFIGS[config])
+                         lr=args.lr, spp=args.spp, callback=tracker,
+                         log_interval=args.eval_every, **settings)
             rss = peak_rss_mib()
             rows = curves[(source, config)] = tracker.rows
             per_iteration = (result.wall_times[-1] - result.wall_times[0]) / max(
@@ -419,8 +422,9 @@ def main(argv=None) -> int:
     text = ["# Height-map recovery under point lights", "", header +
             f"Height maps {args.resolution}² (orange {args.resolution}×{2 * args.resolution}), "
             f"images {args.size}², {lighting}, {args.iterations} iterations, lr {args.lr}, "
-            f"{args.spp} spp, init flat; Mitsuba targets at {args.ref_spp} spp (their "
-            f"render time in brackets, not counted).", "",
+            f"{args.spp} spp, init flat (the photometric configuration: `init=\"targets\"`); "
+            f"Mitsuba targets at {args.ref_spp} spp (their render time in brackets, not "
+            f"counted).", "",
             "| scene | targets | configuration | flat start: height RMS / normal error (°) | "
             "height RMS (up to a constant) | normal error (°) | best normal error (°) | "
             "rise after best (°) | wall time (s) | s / iteration | peak RSS (MiB) |",

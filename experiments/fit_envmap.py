@@ -170,6 +170,14 @@ SKY_CONFIGS = {
     # longer outweighs the sky's pixels, so far from the sun the sky is fitted.
     "defaults, relative loss, lr 0.2": dict(loss="relative", lr=0.2),
     "defaults, relative loss, init targets": dict(loss="relative", init="targets"),
+    "defaults, lr 0.2, TV 0.03": dict(lr=0.2, smoothness=("tv", 0.03)),
+    "defaults, relative loss, lr 0.2, TV 0.03": dict(loss="relative", lr=0.2,
+                                                     smoothness=("tv", 0.03)),
+    "defaults, relative loss, lr 0.2, TV 0.3": dict(loss="relative", lr=0.2,
+                                                    smoothness=("tv", 0.3)),
+    # Not a start a user has: how far the fit walks away from the answer on the gradients'
+    # noise alone (one level, so that no coarse level renders a blurred sun).
+    "from the true map, one level": dict(init="truth", levels=1),
 }
 
 
@@ -313,6 +321,8 @@ def sky_fit(scene, images, truth, score, config, args):
     tracker = ErrorTracker("environment", truth.shape, args.eval_every, score)
     reset_peak_rss()
     settings = {"init": 0.5, "lr": args.sky_lr, **config}
+    if isinstance(settings["init"], str) and settings["init"] == "truth":
+        settings["init"] = truth
     result = fit(scene, images, iterations=args.sky_iterations, seed=1, callback=tracker,
                  log_interval=args.eval_every, **settings)
     return tracker.rows, result, peak_rss_mib()
@@ -329,7 +339,8 @@ def sky_material(args) -> Material:
 def sky_name(args) -> str:
     """The sky study's file stem."""
     return f"fit_envmap_sky{args.sky_resolution}" + (
-        "" if args.sky_alpha is None else f"_glossy{args.sky_alpha:g}")
+        "" if args.sky_alpha is None else f"_glossy{args.sky_alpha:g}") + (
+        "_exact" if args.sky_exact_emitter else "")
 
 
 def sky_setup(args):
@@ -337,7 +348,8 @@ def sky_setup(args):
     n, views, size = args.sky_resolution, args.sky_views, args.sky_size
     truth_map = procedural.bake(CubeMap, (6, n, n, 3), procedural.Sky())
     truth = np.asarray(truth_map.data.numpy()).reshape(truth_map.shape)
-    scene = sphere_scene(sky_material(args), CubeMap(truth), views, size, 4 * n)
+    scene = sphere_scene(sky_material(args), CubeMap(truth), views, size,
+                         None if args.sky_exact_emitter else 4 * n)
     seen = texel_coverage(scene, spp=4)
     start = time.perf_counter()
     images = [Target(np.asarray(reference(scene, spp=args.sky_ref_spp, camera=c)), camera=c,
@@ -349,12 +361,14 @@ def sky_header(args, seen, counts, flat, reference_time, glossy) -> list[str]:
     """The sky study's description and the head of its table."""
     n, (sky_count, sun_count) = args.sky_resolution, counts
     exclusion = sun_exclusion_degrees(n)
+    emitter = ("the cube map itself, diffenv's exact map emitter" if args.sky_exact_emitter
+               else f"an envmap of {4 * n}×{8 * n}")
     lines = [
         f"Cube map 6×{n}² of `procedural.Sky()` (sun 2·10⁴ of radius 2°, sky 0.1–1), "
         f"K = {args.sky_views} views of a unit sphere ({sky_material(args).kind}"
         f"{'' if args.sky_alpha is None else f', GGX α = {args.sky_alpha}, unbiased estimator'}"
         f"), {args.sky_size}² each, targets by Mitsuba's "
-        f"`path` integrator at {args.sky_ref_spp} spp (an envmap of {4 * n}×{8 * n}; "
+        f"`path` integrator at {args.sky_ref_spp} spp ({emitter}; "
         f"{reference_time:.0f} s for all views, not counted below). {args.sky_iterations} "
         f"iterations, lr {args.sky_lr}, log radiance, init 0.5, spp 1, decorrelated samples; "
         f"pixels where the sphere's normal is more than {args.sky_rim:g}° from the view ray "
@@ -835,6 +849,9 @@ def main(argv=None) -> int:
                         help="mask out sphere pixels whose normal is beyond this angle (°)")
     parser.add_argument("--sky-alpha", type=float, default=None,
                         help="a GGX rough mirror of this alpha instead of the mirror")
+    parser.add_argument("--sky-exact-emitter", action="store_true",
+                        help="targets from the cube map itself (diffenv's exact map emitter) "
+                             "instead of Mitsuba's envmap of it resampled to 4N rows")
     parser.add_argument("--sky-profile", action="store_true",
                         help="time one iteration's parts (forward, backward, Adam)")
     parser.add_argument("--sky-configs", nargs="+", default=None,

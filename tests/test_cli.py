@@ -257,3 +257,33 @@ def test14_fit_force_init_constant_sizes_and_previews(tmp_path, capsys):
     preview = read_image(out / "environment.png")
     assert preview.shape == env.shape and preview.max() > 0
 
+
+
+def test15_fit_init_targets_of_a_height_map(tmp_path, capsys):
+    """--init targets on a height map is photometric stereo: the diffuse orange under its
+    point light at three light angles fits (exit 0, the heights written); the phong quad,
+    whose highlight photometric stereo does not model, is refused in one line that says
+    what the start needs."""
+    scene = tmp_path / "orange.toml"
+    scene.write_text((SCENES_DIR / "orange.toml").read_text().replace(
+        'material = "phong"', 'material = "diffuse"').replace(
+        "specular = [0.25, 0.25, 0.25]\nexponent = 60\n", ""))
+    targets = []
+    for index in range(3):
+        path = tmp_path / f"t{index}.exr"
+        write_image(path, np.full((16, 16, 3), 0.2, np.float32))
+        targets.append(str(path))
+    out = tmp_path / "fit"
+    status = main(["fit", str(scene), "--targets", *targets, "--cameras", "0", "0", "0",
+                   "--light-angles", "-40", "0", "40", "--param", "objects.0.bump", "--init", "targets", "--iterations",
+                   "1", "--width", "16", "--height", "16", "--no-progress", "-o", str(out)])
+    assert status == 0, capsys.readouterr().err
+    capsys.readouterr()
+    heights = np.load(out / "objects_0_bump.npy")
+    assert heights.shape == (512, 512) and np.all(np.isfinite(heights))   # the orange's map
+    status = main(["fit", str(SCENES_DIR / "bump_quad.toml"), "--targets", targets[0],
+                   "--param", "objects.0.bump", "--init", "targets", "--width", "16",
+                   "--height", "16", "--no-progress", "-o", str(tmp_path / "quad")])
+    err = capsys.readouterr().err
+    assert status == 2 and "needs a diffuse object lit only by lights" in err, err
+    assert len(err.strip().splitlines()) == 1, err
