@@ -140,3 +140,23 @@ def test04_levels_keep_the_detail_of_the_start():
     fitted = np.array(result.params["objects.0.bump"]).reshape(start.shape)
     # float32 resampling round trip of values ~1: 1e-5; the blurred start is ~0.5 away
     np.testing.assert_allclose(fitted, start, atol=1e-4)
+
+
+def test05_a_coarse_level_renders_the_map_the_fit_returns():
+    """From the true heights, the first (coarse) level of a two-level fit renders the true map
+    (its upsampled θ plus the start's detail), so its first loss on noise-free targets is that
+    of the truth, ~0 (a coarse grid on its own would render the truth blurred)."""
+    scene = lit_sphere(size=32)
+    truth = smooth_heights()
+    scene.objects[0].bump = HeightMap(truth, scale=SCALE)
+    sets = light_sets(3)
+    targets = [Target(np.array(render(scene.replace(lights=lights), jitter=False)), camera=0,
+                      lights=lights) for lights in sets]
+    losses = {}
+    for init in ("truth", "flat"):
+        start = truth if init == "truth" else np.zeros_like(truth)
+        losses[init] = fit(scene, targets, params=["objects.0.bump"], iterations=2, levels=2,
+                           init=start, jitter=False, coverage_prior=None,
+                           comparison=False).losses[0]
+    # float32 renders of the same map: ~1e-12; the flat start's loss ~1e-5
+    assert losses["truth"] < 1e-6 * losses["flat"], losses

@@ -58,7 +58,7 @@ from .prior import DEFAULT_RATE
 from .pyramid import LevelPlan, resample
 from .schedule import DEFAULT_SCHEDULE, SCHEDULES, schedule_factor
 from .settings import Optimisation, Reporting
-from .stage import Stage, build_stage, full_resolution
+from .stage import Stage, build_stage, full_resolution, rendered_value
 from .targets import Target, View, build_views, views_of_iteration
 
 __all__ = ["fit", "Target", "FitResult", "Progress", "resolve_parameter", "texel_coverage",
@@ -299,8 +299,9 @@ class _Run:
         self.history.host["lr"][iteration] = stage.optimiser.set_learning_rate(
             schedule_factor(o.schedule, iteration, *self.plan.bounds(level)))
         thetas = stage.optimiser.thetas()
-        scene = self.held.replace(parameters={p.name: p.value(thetas[p.name])
-                                              for p in stage.params})
+        scene = self.held.replace(parameters={
+            p.name: rendered_value(stage, p, f, thetas[p.name])
+            for p, f in zip(stage.params, self.params)})
         chosen = views_of_iteration(len(self.views), o.views_per_iteration, o.seed, iteration)
         data = data_loss(scene, self.views, chosen, o, iteration)
         regular = smoothness_loss(stage.params, thetas)

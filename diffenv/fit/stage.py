@@ -16,8 +16,11 @@ exactly the stage an uninterrupted one had:
   plus the detail of the initial θ that the previous grid could not hold (this level's
   initial θ minus the previous level's, resampled): a coarse level corrects the low
   frequencies of an informative start (``init="targets"``) and keeps its fine ones, and a
-  constant or smooth start, which has no such detail, is resampled as it is; unseen texels
-  start (and stay) at the level's initial θ.
+  constant start, which has no such detail, is resampled as it is; unseen texels start (and
+  stay) at the level's initial θ;
+* what it renders (:func:`rendered_value`): the level's map, or, with such detail, the
+  full-resolution map of the level's θ upsampled plus the detail, so that the coarse level
+  fits the map the fit returns (:func:`full_resolution`).
 """
 
 from __future__ import annotations
@@ -34,7 +37,11 @@ from .params import Parameter
 from .prior import build_diffusion
 from .pyramid import LevelPlan, resample
 
-__all__ = ["Stage", "build_stage", "full_resolution"]
+__all__ = ["Stage", "build_stage", "full_resolution", "rendered_value", "DETAIL_TOLERANCE"]
+
+#: Detail smaller than this share of the start's largest |θ| (plus 1) is the resampling's
+#: float32 rounding of a constant (4 ulp), not detail.
+DETAIL_TOLERANCE = 1e-5
 
 
 @dataclass(frozen=True)
@@ -48,6 +55,7 @@ class Stage:
     unseen: dict                   # name -> bool mask (data shape without channels), or None
     diffusion: dict                # name -> prior.Diffusion, or None
     detail: dict                   # name -> full-resolution θ detail the level cannot hold
+                                   # (mi.TensorXf), or None (none: a constant start)
 
 
 def _broadcast(mask: np.ndarray, shape: tuple) -> np.ndarray:
@@ -101,7 +109,7 @@ def build_stage(level: int, full: list[Parameter], plan: LevelPlan, held, views,
         start = {}
         for old, p in zip(previous.params, params):
             value = _upsampled(old, dr.detach(thetas[old.name]), p.shape)
-            value = value + (p.initial - _upsampled(old, old.initial, p.shape))
+            value = value + _detail(p.initial, _upsampled(old, old.initial, p.shape))
             value = np.clip(value, p.low, p.high)
             if unseen[p.name] is not None:
                 value = np.where(_broadcast(unseen[p.name], p.shape), p.initial, value)
@@ -109,9 +117,31 @@ def build_stage(level: int, full: list[Parameter], plan: LevelPlan, held, views,
     optimiser = Optimiser(params, optimisation.beta_1, optimisation.beta_2, start)
     detail = {}
     for p, f in zip(params, full):
-        detail[p.name] = None if p.shape == f.shape else \
-            mi.TensorXf(f.initial - _upsampled(p, p.initial, f.shape))
+        delta = 0 if p.shape == f.shape else _detail(f.initial,
+                                                     _upsampled(p, p.initial, f.shape))
+        detail[p.name] = mi.TensorXf(delta) if isinstance(delta, np.ndarray) else None
     return Stage(level, params, optimiser, scales, unseen, diffusion, detail)
+
+
+def _detail(fine: np.ndarray, upsampled: np.ndarray):
+    """``fine − upsampled``, or 0 where that is only the resampling's rounding (a constant
+    start: the fit then runs exactly as from a start without detail)."""
+    delta = fine - upsampled
+    scale = 1.0 + float(np.max(np.abs(fine))) if fine.size else 1.0
+    return delta if float(np.max(np.abs(delta), initial=0.0)) > DETAIL_TOLERANCE * scale \
+        else 0
+
+
+def rendered_value(stage: Stage, param: Parameter, full: Parameter, theta) -> mi.TensorXf:
+    """The map a stage renders for ``param`` at θ: its own grid, or, where the start has
+    detail the level cannot hold, the full-resolution map of θ upsampled plus that detail
+    (differentiable in θ), so that a coarse level fits the low frequencies *of the map the
+    fit returns*."""
+    detail = stage.detail.get(param.name)
+    if detail is None:
+        return param.value(theta)
+    return full.value(dr.clip(resample(full.map, theta, full.shape) + detail, full.low,
+                              full.high))
 
 
 def _upsampled(param: Parameter, theta, shape: tuple) -> np.ndarray:
@@ -127,7 +157,8 @@ def full_resolution(stage: Stage, full: list[Parameter]) -> dict:
     for p, f in zip(stage.params, full):
         theta = dr.detach(thetas[p.name])
         if p.shape != f.shape:
-            theta = dr.clip(resample(f.map, theta, f.shape) + stage.detail[p.name],
-                            f.low, f.high)
+            theta = resample(f.map, theta, f.shape)
+            if stage.detail[p.name] is not None:
+                theta = dr.clip(theta + stage.detail[p.name], f.low, f.high)
         values[p.name] = dr.detach(f.value(theta))
     return values
