@@ -127,10 +127,11 @@ class Scene:
         Raises:
             ValueError: unknown name, object index out of range, or no map there.
         """
-        return self._locate(name)[0]
+        return self.locate_parameter(name)[0]
 
-    def _locate(self, name: str) -> tuple[Any, int | None]:
-        """(map, object index) of a parameter name; the index is None for the environment."""
+    def locate_parameter(self, name: str) -> tuple[Any, int | None]:
+        """(map, object index) of a parameter name (as :meth:`parameter` takes it); the index
+        is None for the environment."""
         from .maps import EnvironmentMap
         from .shading.bump import SurfacePerturbation
 
@@ -181,7 +182,7 @@ class Scene:
         if environment is not _KEEP:
             scene.environment = environment
         for name, data in (parameters or {}).items():
-            original, index = scene._locate(name)
+            original, index = scene.locate_parameter(name)
             changed = copy.copy(original)
             changed.data = data
             if index is None:

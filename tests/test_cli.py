@@ -258,7 +258,6 @@ def test14_fit_force_init_constant_sizes_and_previews(tmp_path, capsys):
     assert preview.shape == env.shape and preview.max() > 0
 
 
-
 def test15_fit_init_targets_of_a_height_map(tmp_path, capsys):
     """--init targets on a height map is photometric stereo: the diffuse orange under its
     point light at three light angles fits (exit 0, the heights written); the phong quad,
@@ -275,8 +274,9 @@ def test15_fit_init_targets_of_a_height_map(tmp_path, capsys):
         targets.append(str(path))
     out = tmp_path / "fit"
     status = main(["fit", str(scene), "--targets", *targets, "--cameras", "0", "0", "0",
-                   "--light-angles", "-40", "0", "40", "--param", "objects.0.bump", "--init", "targets", "--iterations",
-                   "1", "--width", "16", "--height", "16", "--no-progress", "-o", str(out)])
+                   "--light-angles", "-40", "0", "40", "--param", "objects.0.bump",
+                   "--init", "targets", "--iterations", "1", "--width", "16", "--height",
+                   "16", "--no-progress", "-o", str(out)])
     assert status == 0, capsys.readouterr().err
     capsys.readouterr()
     heights = np.load(out / "objects_0_bump.npy")

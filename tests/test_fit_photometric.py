@@ -47,6 +47,17 @@ def light_sets(count=6):
     return sets
 
 
+def smooth_targets(size: int, lights: int):
+    """(scene, truth, targets): a lit sphere with :func:`smooth_heights`, its noise-free
+    targets (pixel centres) under :func:`light_sets`, and the truth."""
+    scene = lit_sphere(size=size)
+    truth = smooth_heights()
+    scene.objects[0].bump = HeightMap(truth, scale=SCALE)
+    targets = [Target(np.array(render(scene.replace(lights=each), jitter=False)), camera=0,
+                      lights=each) for each in light_sets(lights)]
+    return scene, truth, targets
+
+
 def cell_slopes(heights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The mean bilinear derivative of a periodic height map over each cell between texel
     centres (cell (j, i): texels (j, i) … (j + 1, i + 1)), per texel step."""
@@ -95,12 +106,7 @@ def test01_recovers_a_smooth_height_map():
 def test02_a_fit_from_the_photometric_start_begins_lower():
     """fit(init="targets") starts from photometric stereo: on noise-free targets (pixel
     centres, and a fit without jitter) its first loss is far below a flat start's."""
-    scene = lit_sphere(size=64)
-    truth = smooth_heights()
-    scene.objects[0].bump = HeightMap(truth, scale=SCALE)
-    sets = light_sets(4)
-    targets = [Target(np.array(render(scene.replace(lights=lights), jitter=False)), camera=0,
-                      lights=lights) for lights in sets]
+    scene, truth, targets = smooth_targets(size=64, lights=4)
     losses = {}
     for init in ("targets", 0.0):
         scene.objects[0].bump = HeightMap(np.zeros_like(truth), scale=SCALE)
@@ -146,12 +152,7 @@ def test05_a_coarse_level_renders_the_map_the_fit_returns():
     """From the true heights, the first (coarse) level of a two-level fit renders the true map
     (its upsampled θ plus the start's detail), so its first loss on noise-free targets is that
     of the truth, ~0 (a coarse grid on its own would render the truth blurred)."""
-    scene = lit_sphere(size=32)
-    truth = smooth_heights()
-    scene.objects[0].bump = HeightMap(truth, scale=SCALE)
-    sets = light_sets(3)
-    targets = [Target(np.array(render(scene.replace(lights=lights), jitter=False)), camera=0,
-                      lights=lights) for lights in sets]
+    scene, truth, targets = smooth_targets(size=32, lights=3)
     losses = {}
     for init in ("truth", "flat"):
         start = truth if init == "truth" else np.zeros_like(truth)

@@ -36,6 +36,8 @@ is left out of that target: a bump there can turn n'·l either way).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -62,12 +64,16 @@ CG_ITERATIONS = 200
 MAX_CONDITION = 1e3
 
 
-def _object_index(name: str) -> int:
-    parts = name.split(".")
-    if len(parts) != 3 or parts[0] != "objects" or parts[2] != "bump" or not parts[1].isdigit():
+def _bump_of(scene, name: str) -> tuple[HeightMap, int]:
+    """The height map ``name`` of ``scene`` and its object's index."""
+    if name == "environment":
         raise ValueError(f"photometric_heights(): {name!r} is not a bump map parameter "
                          f"('objects.<i>.bump')")
-    return int(parts[1])
+    bump, index = scene.locate_parameter(name)
+    if not isinstance(bump, HeightMap):
+        raise ValueError(f"photometric_heights(): {name!r} is a {type(bump).__name__}, "
+                         f"photometric stereo initialises height maps")
+    return bump, index
 
 
 def photometric_heights(scene, name: str, views) -> np.ndarray:
@@ -79,7 +85,7 @@ def photometric_heights(scene, name: str, views) -> np.ndarray:
         ValueError: ``name`` is not a height map, or its object is not diffuse under lights.
     """
     d_u, d_v, solved = photometric_slopes(scene, name, views)
-    bump = scene.objects[_object_index(name)].bump
+    bump, _ = _bump_of(scene, name)
     return _integrate(d_u, d_v, solved, float(bump.scale)).reshape(
         tuple(bump.shape)).astype(np.float32)
 
@@ -89,13 +95,8 @@ def photometric_slopes(scene, name: str, views) -> tuple[np.ndarray, np.ndarray,
     texels (j, i) and (j + 1, i + 1), wrapped): the scaled height's derivatives (d_u, d_v)
     that photometric stereo on ``views`` gives, and the mask of cells it solved (module
     docstring; the others are 0). Checks as :func:`photometric_heights`."""
-    index = _object_index(name)
-    obj = scene.objects[index]
-    bump = obj.bump
-    if not isinstance(bump, HeightMap):
-        raise ValueError(f"photometric_heights(): {name!r} is a {type(bump).__name__}, "
-                         f"photometric stereo initialises height maps")
-    material = obj.material
+    bump, index = _bump_of(scene, name)
+    material = scene.objects[index].material
     if material.kind != "diffuse" or not lit_by_lights(material) or lit_by_environment(material):
         raise ValueError(f"photometric_heights(): object {index} is {material.kind!r} lit by "
                          f"{getattr(material, 'lit_by', 'lights')!r}; init 'targets' for a "
@@ -104,13 +105,17 @@ def photometric_slopes(scene, name: str, views) -> tuple[np.ndarray, np.ndarray,
     sums = _CellSums(height * width)
     closed_form = uses_closed_form(scene.objects)
     albedo = tuple(float(c) for c in material.color)
+    samples = {}            # per camera: its pixels' surface points (targets share cameras)
     for number, view in enumerate(views):
         lit = scene if view.lights is None else scene.replace(lights=view.lights)
         if not lit.lights:
             raise ValueError(f"photometric_heights(): target {number} is lit by no light; "
                              f"init 'targets' for a height map needs the lights of every "
                              f"target (Target.lights or the scene's)")
-        _add_view(sums, lit, view, index, closed_form, albedo, height, width)
+        if view.camera not in samples:
+            samples[view.camera] = _CameraSamples.of(scene, view.camera, index, closed_form,
+                                                     height, width)
+        _add_view(sums, samples[view.camera], lit, view, albedo)
     d_u, d_v, solved = sums.derivatives()
     if not solved.any():
         raise ValueError(f"photometric_heights(): no target pixel sees object {index} with "
@@ -124,7 +129,6 @@ class _CellSums:
     """Per cell of the height map, the normal equations of its two unknowns (d_u, d_v)."""
 
     def __init__(self, cells: int):
-        self.cells = cells
         self.sums = [dr.zeros(mi.Float, cells) for _ in range(5)]   # uu uv vv, ru rv
 
     def add(self, cell: mi.UInt32, c_u: mi.Float, c_v: mi.Float, residual: mi.Float,
@@ -148,45 +152,68 @@ class _CellSums:
         return d_u, d_v, solved
 
 
-def _add_view(sums: _CellSums, scene, view, index: int, closed_form: bool, albedo: tuple,
-              height: int, width: int) -> None:
-    camera = scene.camera(view.camera)
-    ray = primary_rays(camera, 1, 0, jitter=False)
-    hits = trace(scene, ray, closed_form)
-    si = hits.si
-    active = mi.Bool(hits.masks[index]) & _inside(scene, camera, index, closed_form)
-    n = shading_normal(si)
-    active &= dr.dot(n, ray.d) < 0          # the side the bump model's normal is on
+@dataclass(frozen=True)
+class _CameraSamples:
+    """What a camera's pixel centres see of the bump-mapped object, whatever the lights: the
+    surface points, unperturbed normals, the bump model's T_u and T_v (module docstring), the
+    cells the points lie in, and the pixels that count."""
+
+    p: mi.Point3f
+    n: mi.Vector3f
+    t_u: mi.Vector3f
+    t_v: mi.Vector3f
+    cell: mi.UInt32
+    active: mi.Bool
+
+    @classmethod
+    def of(cls, scene, camera_index: int, index: int, closed_form: bool, height: int,
+           width: int) -> "_CameraSamples":
+        camera = scene.camera(camera_index)
+        ray = primary_rays(camera, 1, 0, jitter=False)
+        hits = trace(scene, ray, closed_form)
+        si = hits.si
+        active = mi.Bool(hits.masks[index]) & _inside(scene, camera, index, closed_form)
+        n = shading_normal(si)
+        active &= dr.dot(n, ray.d) < 0          # the side the bump model's normal is on
+        # ∇_s d = d_u T_u + d_v T_v (HeightMap.normal)
+        dp_du, dp_dv = mi.Vector3f(si.dp_du), mi.Vector3f(si.dp_dv)
+        jacobian = dr.dot(n, dr.cross(dp_du, dp_dv))
+        active &= dr.isfinite(jacobian) & (dr.abs(jacobian) > 0)
+        inv_jacobian = dr.rcp(dr.select(active, jacobian, 1))
+        # the cell between texel centres the sample lies in (module docstring), wrapped
+        x = dr.floor(si.uv.x * width - 0.5)
+        y = dr.floor(si.uv.y * height - 0.5)
+        col = mi.UInt32(x - dr.floor(x / width) * width) % width
+        row = mi.UInt32(y - dr.floor(y / height) * height) % height
+        active &= dr.isfinite(si.uv.x) & dr.isfinite(si.uv.y)
+        samples = cls(mi.Point3f(si.p), n, dr.cross(dp_dv, n) * inv_jacobian,
+                      dr.cross(n, dp_du) * inv_jacobian, row * width + col, active)
+        dr.eval(samples.p, samples.n, samples.t_u, samples.t_v, samples.cell, samples.active)
+        return samples
+
+
+def _add_view(sums: _CellSums, samples: _CameraSamples, scene, view, albedo: tuple) -> None:
+    """One target's equations (module docstring) into ``sums``; ``scene`` has its lights."""
+    n, active = samples.n, mi.Bool(samples.active)
     rotation = light_rotation(view.light_angle)
     a = mi.Vector3f(0.0)
     for light in scene.lights:
-        l, irradiance = incident_light(light, si.p, rotation)
+        l, irradiance = incident_light(light, samples.p, rotation)
         cosine = dr.dot(n, l)
         active &= dr.abs(cosine) > GRAZING_COSINE
         # b is the mean of the three channels: so is e (ρ_c E_c summed, over 3π)
         e = (albedo[0] * irradiance.x + albedo[1] * irradiance.y
              + albedo[2] * irradiance.z) * (1 / (3 * dr.pi))
         a += dr.select(cosine > 0, e * l, 0)
-    pixels = dr.arange(mi.UInt32, dr.width(ray.d))
+    pixels = dr.arange(mi.UInt32, dr.width(n))
     target = view.target
     b = (dr.gather(mi.Float, target, 3 * pixels) + dr.gather(mi.Float, target, 3 * pixels + 1)
          + dr.gather(mi.Float, target, 3 * pixels + 2)) * (1.0 / 3.0)
     if view.mask is not None:
         active &= dr.gather(mi.Float, view.mask, 3 * pixels) > 0
-    # ∇_s d = d_u T_u + d_v T_v (HeightMap.normal), so b ≈ a·n − d_u a·T_u − d_v a·T_v
-    dp_du, dp_dv = mi.Vector3f(si.dp_du), mi.Vector3f(si.dp_dv)
-    jacobian = dr.dot(n, dr.cross(dp_du, dp_dv))
-    active &= dr.isfinite(jacobian) & (dr.abs(jacobian) > 0)
-    inv_jacobian = dr.rcp(dr.select(active, jacobian, 1))
-    c_u = dr.dot(a, dr.cross(dp_dv, n)) * inv_jacobian
-    c_v = dr.dot(a, dr.cross(n, dp_du)) * inv_jacobian
-    # the cell between texel centres the sample lies in (module docstring), wrapped
-    x = dr.floor(si.uv.x * width - 0.5)
-    y = dr.floor(si.uv.y * height - 0.5)
-    col = mi.UInt32(x - dr.floor(x / width) * width) % width
-    row = mi.UInt32(y - dr.floor(y / height) * height) % height
-    active &= dr.isfinite(si.uv.x) & dr.isfinite(si.uv.y)
-    sums.add(row * width + col, c_u, c_v, dr.dot(a, n) - b, active)
+    # b ≈ a·n − d_u a·T_u − d_v a·T_v
+    sums.add(samples.cell, dr.dot(a, samples.t_u), dr.dot(a, samples.t_v), dr.dot(a, n) - b,
+             active)
 
 
 def _inside(scene, camera, index: int, closed_form: bool) -> mi.Bool:
@@ -209,27 +236,36 @@ def _integrate(d_u: np.ndarray, d_v: np.ndarray, solved: np.ndarray, scale: floa
     weight = solved.astype(np.float64)
     # per texel step of the data: d_du = Δx·W·scale (HeightMap.gradient)
     gx, gy = d_u / (width * scale), d_v / (height * scale)
-    wx = np.exp(2j * np.pi * np.fft.fftfreq(width))[None, :]
+    # real fields: half spectra (rfft2 along the columns' axis)
+    wx = np.exp(2j * np.pi * np.fft.rfftfreq(width))[None, :]
     wy = np.exp(2j * np.pi * np.fft.fftfreq(height))[:, None]
     # cell (j, i) → forward difference in x averaged over rows j and j + 1, and y likewise
     sx, sy = (wx - 1) * (1 + wy) / 2, (wy - 1) * (1 + wx) / 2
     membrane = MEMBRANE * (np.abs(wx - 1) ** 2 + np.abs(wy - 1) ** 2)
 
-    def apply(symbol, field, adjoint=False):
-        spectrum = np.fft.fft2(field) * (np.conj(symbol) if adjoint else symbol)
-        return np.real(np.fft.ifft2(spectrum))
+    def forward(field):
+        return np.fft.rfft2(field)
+
+    def inverse_of(spectrum):
+        return np.fft.irfft2(spectrum, s=(height, width))
+
+    def adjoint_sum(fx, fy):
+        """Sxᵀ fx + Syᵀ fy, as a spectrum."""
+        return np.conj(sx) * forward(fx) + np.conj(sy) * forward(fy)
 
     def normal_operator(h):
-        return (apply(sx, weight * apply(sx, h), True) + apply(sy, weight * apply(sy, h), True)
-                + np.real(np.fft.ifft2(membrane * np.fft.fft2(h))))
+        spectrum = forward(h)
+        return inverse_of(adjoint_sum(weight * inverse_of(sx * spectrum),
+                                      weight * inverse_of(sy * spectrum))
+                          + membrane * spectrum)
 
     inverse = np.abs(sx) ** 2 + np.abs(sy) ** 2 + membrane
     inverse = np.where(inverse > 1e-12, 1 / np.where(inverse > 1e-12, inverse, 1), 0)
 
     def precondition(r):
-        return np.real(np.fft.ifft2(inverse * np.fft.fft2(r)))
+        return inverse_of(inverse * forward(r))
 
-    rhs = apply(sx, weight * gx, True) + apply(sy, weight * gy, True)
+    rhs = inverse_of(adjoint_sum(weight * gx, weight * gy))
     h = np.zeros((height, width))
     r = rhs - normal_operator(h)
     z = precondition(r)

@@ -137,11 +137,16 @@ def rendered_value(stage: Stage, param: Parameter, full: Parameter, theta) -> mi
     detail the level cannot hold, the full-resolution map of θ upsampled plus that detail
     (differentiable in θ), so that a coarse level fits the low frequencies *of the map the
     fit returns*."""
-    detail = stage.detail.get(param.name)
-    if detail is None:
+    if stage.detail.get(param.name) is None:
         return param.value(theta)
-    return full.value(dr.clip(resample(full.map, theta, full.shape) + detail, full.low,
-                              full.high))
+    return full.value(_full_theta(stage, param, full, theta))
+
+
+def _full_theta(stage: Stage, param: Parameter, full: Parameter, theta) -> mi.TensorXf:
+    """θ of a coarser level on the full grid: upsampled, plus the start's detail if any."""
+    theta = resample(full.map, theta, full.shape)
+    detail = stage.detail[param.name]
+    return theta if detail is None else dr.clip(theta + detail, full.low, full.high)
 
 
 def _upsampled(param: Parameter, theta, shape: tuple) -> np.ndarray:
@@ -157,8 +162,6 @@ def full_resolution(stage: Stage, full: list[Parameter]) -> dict:
     for p, f in zip(stage.params, full):
         theta = dr.detach(thetas[p.name])
         if p.shape != f.shape:
-            theta = resample(f.map, theta, f.shape)
-            if stage.detail[p.name] is not None:
-                theta = dr.clip(theta + stage.detail[p.name], f.low, f.high)
+            theta = _full_theta(stage, p, f, theta)
         values[p.name] = dr.detach(f.value(theta))
     return values
