@@ -161,3 +161,34 @@ def test05_a_coarse_level_renders_the_map_the_fit_returns():
                            comparison=False).losses[0]
     # float32 renders of the same map: ~1e-12; the flat start's loss ~1e-5
     assert losses["truth"] < 1e-6 * losses["flat"], losses
+
+
+def test06_a_plane_too():
+    """A planar object, whose hits carry one broadcast normal for all pixels: the same
+    recovery as on the sphere (noise-free diffenv targets, six lights)."""
+    scene = scene_from_dict({
+        "camera": {"origin": [0, 0, 3.5], "fov": 40, "width": 96, "height": 96},
+        "objects": [{"shape": "rectangle", "material": "diffuse", "color": [0.6, 0.6, 0.6],
+                     "bump": {"pattern": "bumps"}}]})
+    truth = smooth_heights()
+    scene.objects[0].bump = HeightMap(truth, scale=SCALE)
+    sets = light_sets()
+    views = build_views("test", scene, [
+        Target(np.array(render(scene.replace(lights=lights), jitter=False)), camera=0,
+               lights=lights) for lights in sets], "l2")
+    scene.objects[0].bump = HeightMap(np.zeros_like(truth), scale=SCALE)
+    d_u, d_v, solved = photometric_slopes(scene, "objects.0.bump", views)
+    # the quad fills most of the view: measured 97 % of the cells solved
+    assert solved.mean() > 0.9, solved.mean()
+    true_x, true_y = cell_slopes(truth)
+    # measured 2.2 % and 2.3 % of the slopes' mean size (first-order model, pooling); a
+    # start that ignores the data is off by 100 %
+    error = np.abs(d_u / (WIDTH * SCALE) - true_x)[solved].mean()
+    assert error < 0.1 * np.abs(true_x[solved]).mean(), error
+    error = np.abs(d_v / (HEIGHT * SCALE) - true_y)[solved].mean()
+    assert error < 0.1 * np.abs(true_y[solved]).mean(), error
+    fitted_x, fitted_y = cell_slopes(photometric_heights(scene, "objects.0.bump", views))
+    error = (np.abs(fitted_x - true_x) + np.abs(fitted_y - true_y))[solved].mean()
+    size = (np.abs(true_x) + np.abs(true_y))[solved].mean()
+    # measured 1.6 %
+    assert error < 0.1 * size, (error, size)

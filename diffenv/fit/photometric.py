@@ -194,23 +194,25 @@ class _CameraSamples:
 
 def _add_view(sums: _CellSums, samples: _CameraSamples, scene, view, albedo: tuple) -> None:
     """One target's equations (module docstring) into ``sums``; ``scene`` has its lights."""
-    n, active = samples.n, mi.Bool(samples.active)
+    # a new mask each time: `&=` on the camera's own would narrow it for the next target
+    n, active = samples.n, samples.active
     rotation = light_rotation(view.light_angle)
     a = mi.Vector3f(0.0)
     for light in scene.lights:
         l, irradiance = incident_light(light, samples.p, rotation)
         cosine = dr.dot(n, l)
-        active &= dr.abs(cosine) > GRAZING_COSINE
+        active = active & (dr.abs(cosine) > GRAZING_COSINE)
         # b is the mean of the three channels: so is e (ρ_c E_c summed, over 3π)
         e = (albedo[0] * irradiance.x + albedo[1] * irradiance.y
              + albedo[2] * irradiance.z) * (1 / (3 * dr.pi))
         a += dr.select(cosine > 0, e * l, 0)
-    pixels = dr.arange(mi.UInt32, dr.width(n))
+    # one lane per pixel (not dr.width(n): a plane's normal is a single broadcast value)
+    pixels = dr.arange(mi.UInt32, dr.width(samples.cell))
     target = view.target
     b = (dr.gather(mi.Float, target, 3 * pixels) + dr.gather(mi.Float, target, 3 * pixels + 1)
          + dr.gather(mi.Float, target, 3 * pixels + 2)) * (1.0 / 3.0)
     if view.mask is not None:
-        active &= dr.gather(mi.Float, view.mask, 3 * pixels) > 0
+        active = active & (dr.gather(mi.Float, view.mask, 3 * pixels) > 0)
     # b ≈ a·n − d_u a·T_u − d_v a·T_v
     sums.add(samples.cell, dr.dot(a, samples.t_u), dr.dot(a, samples.t_v), dr.dot(a, n) - b,
              active)
