@@ -505,7 +505,9 @@ def mitsuba_peer_fit(scene, images, truth, seen, args, frozen: bool, iterations:
     params.update(opt)
     targets = [mi.TensorXf(image) for image in images]
     step = dr.freeze(_prb_step) if frozen else None
-    rows, own, start = [], 0.0, time.perf_counter()
+    # The start, as diffenv's callback reports it (iteration 0; prb's set-up is not timed).
+    rows = [(0, 0.0, psnr(np.full(truth.shape, 0.5), truth, seen))]
+    own, start = 0.0, time.perf_counter()
     for iteration in range(iterations):
         if frozen:
             step(mscene, params, targets, dr.opaque(mi.UInt32, 2 * iteration))
@@ -707,7 +709,9 @@ def peer_tables(curves, finals, truth, seen, goal, views, args, rss, counts, che
              f"its best: the higher final PSNR of its two set-ups, {goal:.2f} dB, first "
              f"reached by either at {prb_reach:.2f} s (the faster run: {prb_total:.1f} s); a "
              f"second goal is prb's best PSNR, {best:.2f} dB, first reached at "
-             f"{prb_best:.2f} s. Times are taken at every evaluation (`--eval-every`), the "
+             f"{prb_best:.2f} s. Times are taken at the start (iteration 0: diffenv's maps "
+             f"after its set-up, e.g. the back-projection; prb's constant start at 0 s) and "
+             f"at every evaluation (`--eval-every`), the "
              f"scoring's own time taken out; diffenv's clock starts at the `fit()` call "
              f"(back-projection, probes and first-use tracing and compilation counted; the "
              f"process's LLVM kernel cache on disk was warm for both tools).", "",

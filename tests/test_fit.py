@@ -294,17 +294,25 @@ def test11_decorrelated_gradient_keeps_the_truth():
 
 
 def test12_callback_sees_the_maps_after_each_step(np_rng):
-    """Progress.params after iteration k are the maps after k optimiser steps: after the last
-    iteration they equal the fit's result (and differ from the initial map)."""
+    """Progress.params after iteration k are the maps after k optimiser steps: iteration 0 is
+    the start (loss None), after the last iteration they equal the fit's result."""
     truth = cube_truth(np_rng)
-    seen = []
+    seen, iterations, losses = [], [], []
+
+    def watch(progress):
+        seen.append(np.array(progress.params["environment"]))
+        iterations.append(progress.iteration)
+        losses.append(progress.loss)
     result = fit(mirror_scene(truth), [mirror_target(truth)], iterations=3, lr=0.1, init=0.5,
-                 jitter=False, callback=lambda p: seen.append(np.array(p.params["environment"])))
+                 jitter=False, callback=watch)
     final = np.array(result.params["environment"])
-    assert len(seen) == 3
+    assert iterations == [0, 1, 2, 3]
+    assert losses[0] is None and all(loss is not None for loss in losses[1:])
+    # exp(log 0.5) in float32: the start is the initial map to rounding
+    np.testing.assert_allclose(seen[0], 0.5, rtol=1e-6)
     # the same float32 values, read through the same exp(θ) (log parameterisation)
     np.testing.assert_allclose(seen[-1], final, rtol=1e-6)
-    assert not np.allclose(seen[0], 0.5), "after one step the map must have moved"
+    assert not np.allclose(seen[1], 0.5), "after one step the map must have moved"
 
 
 def test13_fit_changes_only_the_fitted_map(np_rng):

@@ -288,7 +288,7 @@ def test11_coarse_level_outputs_have_full_resolution():
 
     with pytest.raises(KeyboardInterrupt):
         fit(scene, [target], iterations=10, levels=(1, 1), callback=stop, comparison=False)
-    assert shapes == [(0, (6, 8, 8, 3))] * 3, shapes
+    assert shapes == [(0, (6, 8, 8, 3))] * 4, shapes      # the start and iterations 1..3
     assert tuple(scene.environment.data.shape) == (6, 8, 8, 3)
 
 
@@ -347,3 +347,20 @@ def test13_command_line_levels_and_floor(tmp_path, capsys):
         status = main(common + [flag, value, "-o", str(tmp_path / flag)])
         err = capsys.readouterr().err
         assert status == 2 and f"diffenv fit: {flag} must be" in err, err
+
+
+def test14_backprojection_passes_share_one_render():
+    """The back-projection's two weightings go through one render and two backward passes:
+    each equals its own render's gradient (the same samples), so the first pass leaves
+    nothing behind in the graph that the second would add."""
+    from diffenv.fit.coverage import _weighted_gradient, _weighted_gradients
+    scene = mirror_scene(cube_truth(n=8))
+    target = np.array(render(scene, spp=4))
+    views = build_views("test", scene, [target], "l2")
+    weightings = (lambda view, width: 1.0, lambda view, width: view.target)
+    shared = _weighted_gradients(scene, "environment", views, weightings, 0, 1)
+    for weights, gradient in zip(weightings, shared):
+        alone = _weighted_gradient(scene, "environment", views, weights, 0, 1)
+        assert np.abs(alone).max() > 0
+        # the same float32 atomics, summed in another order (rtol: a few ulp of ~10² terms)
+        np.testing.assert_allclose(gradient, alone, rtol=1e-5, atol=1e-6 * np.abs(alone).max())

@@ -76,13 +76,16 @@ DEFAULT_COVERAGE_PRIOR = DEFAULT_RATE
 
 @dataclass
 class Progress:
-    """What a ``callback`` receives after every completed iteration.
+    """What a ``callback`` receives after the set-up and after every completed iteration.
 
+    ``iteration`` counts the completed iterations: 0 is the start (the initial maps after the
+    set-up, e.g. ``init="targets"``; not after a resume), where ``loss`` is None; otherwise
     ``loss`` is the iteration's total loss as a width-1 device array (reading it is a host
     sync, which is the callback's choice); ``params`` maps each name to the map tensor after
     this iteration's step (radiance for environments, heights for height maps), at the map's
     own resolution also in a coarser level (upsampled; lazily evaluated, so unread it costs
-    nothing); ``level`` is the resolution level (0 = the coarsest).
+    nothing); ``elapsed`` is seconds since :func:`fit` was called; ``level`` is the
+    resolution level (0 = the coarsest).
     """
 
     iteration: int
@@ -181,7 +184,8 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         log_interval (int): read the losses back (one host sync) every this many iterations.
         resume (bool): continue from ``output_dir/checkpoint.npz`` if there (same settings).
         progress (bool): show a tqdm progress bar (stderr), updated every log_interval.
-        callback: called with a :class:`Progress` after every iteration; if it raises (e.g.
+        callback: called with a :class:`Progress` once the set-up is done (iteration 0, the
+            start; a fresh fit only) and after every iteration; if it raises (e.g.
             ``KeyboardInterrupt``), the state is saved first.
         comparison (bool): write ``comparison.png`` (renders every target once).
         jitter (bool): jitter pixel samples; False: strata centres, a noise-free loss (tests).
@@ -208,6 +212,7 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
                                                                  optimisation.spp))
     run = _Run.start(scene, fitted, views, optimisation, reporting, bounds, started)
     try:
+        run.report_start()
         for iteration in range(run.completed, optimisation.iterations):
             run.iterate(iteration)
         run.finished = True
@@ -287,6 +292,12 @@ class _Run:
     def nonfinite_total(self) -> int:
         """Guarded gradient entries so far (a host sync)."""
         return self.nonfinite_before + int(self.nonfinite.numpy()[0])
+
+    def report_start(self) -> None:
+        """Call the callback with the start (iteration 0) unless this run resumed."""
+        if self.reporting.callback is not None and self.resumed_from is None:
+            self.reporting.callback(Progress(0, None, full_resolution(self.stage, self.params),
+                                             self.history.elapsed(), self.stage.level))
 
     def iterate(self, iteration: int) -> None:
         """Render, differentiate, guard and step once; then log, checkpoint, call back."""

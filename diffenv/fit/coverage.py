@@ -27,7 +27,7 @@ sampling) does not reach are unseen (s = 0: they never move).
 :func:`backproject` is ``init="targets"``: for a map the images depend on linearly (an
 environment seen by mirrors, glass, rough metal or SH-lit diffuse objects), texel i starts at
 Σ_p J_pi·y_p / Σ_p J_pi, the targets y averaged over the pixels that see it, weighted by how
-much (J = ∂x/∂texel, two AD passes): the first step of the simultaneous iterative
+much (J = ∂x/∂texel: one render, two AD passes through it): the first step of the simultaneous iterative
 reconstruction technique (Gilbert 1972, "Iterative methods for the three-dimensional
 reconstruction of an object from projections", J. Theor. Biol. 36). It puts a sun's energy
 where the views see it before the first step, instead of hundreds of log-radiance steps.
@@ -107,24 +107,38 @@ def texel_coverage(scene, name: str = "environment", cameras=None, spp: int = 4,
     return grad > threshold * grad.max() if threshold > 0 else grad > 0
 
 
-def _weighted_gradient(scene, name: str, views, weights, seed: int,
-                       spp: int = COVERAGE_SPP) -> np.ndarray:
-    """∂(Σ_views Σ_p w_p·mask_p·image_p)/∂data at ``scene``'s map, every view rendered at
-    ``spp`` with ``seed``; ``weights(view)`` gives w (a flat mi.Float, or 1.0)."""
+def _weighted_gradients(scene, name: str, views, weightings, seed: int,
+                        spp: int = COVERAGE_SPP) -> list[np.ndarray]:
+    """∂(Σ_views Σ_p w_p·mask_p·image_p)/∂data at ``scene``'s map for each weighting w in
+    ``weightings`` (``w(view, width)``: a flat mi.Float, or 1.0), every view rendered once at
+    ``spp`` with ``seed``: the renders and their AD graph are shared, one backward pass per
+    weighting (the graph's edges are kept until the last)."""
     from .targets import render_view
     obj, _ = resolve_parameter(scene, name)
     data = mi.TensorXf(dr.detach(obj.data))
     dr.enable_grad(data)
     probing = scene.replace(parameters={name: data})
-    total = mi.Float(0.0)
-    for view in views:
-        image = render_view(probing, view, spp, seed).array
-        weight = weights(view, dr.width(image))
-        if view.mask is not None:
-            weight = weight * view.mask
-        total = total + dr.sum(image * weight)
-    dr.backward(total)
-    return np.asarray(dr.grad(data).numpy(), np.float64).reshape(tuple(data.shape))
+    images = [render_view(probing, view, spp, seed).array for view in views]
+    gradients = []
+    for k, weights in enumerate(weightings):
+        total = mi.Float(0.0)
+        for view, image in zip(views, images):
+            weight = weights(view, dr.width(image))
+            if view.mask is not None:
+                weight = weight * view.mask
+            total = total + dr.sum(image * weight)
+        last = k == len(weightings) - 1
+        dr.backward(total, flags=dr.ADFlag.Default if last else dr.ADFlag.ClearInterior)
+        gradients.append(np.asarray(dr.grad(data).numpy(), np.float64).reshape(
+            tuple(data.shape)))
+        dr.clear_grad(data)
+    return gradients
+
+
+def _weighted_gradient(scene, name: str, views, weights, seed: int,
+                       spp: int = COVERAGE_SPP) -> np.ndarray:
+    """The gradient of :func:`_weighted_gradients` for the one weighting ``weights``."""
+    return _weighted_gradients(scene, name, views, (weights,), seed, spp)[0]
 
 
 def _sign_pair(scene, name: str, views, pair: int) -> tuple[np.ndarray, np.ndarray]:
@@ -188,10 +202,10 @@ def backproject(scene, name: str, views, spp: int = COVERAGE_SPP) -> np.ndarray:
     ``scene``, shaped like its data; texels no view sees get the mean of the targets. Both
     passes use the same ``spp`` samples (seed 0), so the ratio weighs each texel's pixels
     consistently at any spp; :func:`diffenv.fit.fit` samples them as its iterations do."""
-    ones = _weighted_gradient(scene, name, views, lambda view, width: 1.0, 0, spp)
-    weighted = _weighted_gradient(scene, name, views, lambda view, width: view.target, 0, spp)
+    ones, weighted = _weighted_gradients(scene, name, views, (
+        lambda view, width: 1.0, lambda view, width: view.target), 0, spp)
     seen = ones > 0
-    fallback = float(np.mean([np.mean(view.target.numpy()) for view in views]))
+    fallback = float(dr.mean(dr.concat([view.target for view in views]))[0])
     return np.where(seen, weighted / np.where(seen, ones, 1.0), fallback)
 
 

@@ -116,6 +116,11 @@ def _texture_resample(map_obj, data: mi.TensorXf, shape: tuple) -> mi.TensorXf:
                                          mi.Float(x.ravel().astype(np.float32)),
                                          mi.Float(y.ravel().astype(np.float32)),
                                          "linear", col_wrap, row_wrap)
+            # Evaluated per tap: unrolled into one kernel, the 8 × 8 taps of a 128 → 16 box
+            # filter made ~5500 operations that LLVM compiled anew at every call (1.2 s,
+            # no cache hit: measured with dr.kernel_history), the set-up of every
+            # coarse-to-fine fit; one tap's small kernel is compiled once (0.01 s in all).
+            dr.eval(total)
     total *= 1.0 / (taps_x * taps_y)
     return _tensor(total, channels, shape)
 
@@ -129,6 +134,7 @@ def _cube_resample(data: mi.TensorXf, shape: tuple) -> mi.TensorXf:
         for b in range(taps):
             directions = CubeMap._texel_directions(shape, (b + 0.5) / taps, (a + 0.5) / taps)
             total += source.lookup(directions, assume_unit=True)
+            dr.eval(total)     # one small kernel per tap (as _texture_resample)
     total *= 1.0 / (taps * taps)
     return _tensor(total, channels, shape)
 

@@ -141,14 +141,19 @@ def _view(owner: str, scene, index: int, item, loss: str) -> View:
     mask = _target_mask(owner, what, spec.mask, expected)
     light_angle = None if spec.light_angle is None else \
         _checks.real(owner, f"{what}.light_angle (degrees)", spec.light_angle)
-    digest = hashlib.sha256(image.tobytes() + mask.tobytes() +
-                            repr(weight).encode()).hexdigest()[:16]
+    # The loss is weight · Σ mask·ρ / Σ mask; an all-ones mask is left out of the kernel
+    # (and of the digest: hashing the buffers in place, without concatenating copies, keeps
+    # twelve 256² targets' checks at a few milliseconds).
+    all_ones = bool(np.all(mask == 1))
+    digest = hashlib.sha256(image)
+    digest.update(b"mask:ones" if all_ones else mask)
+    digest.update(repr(weight).encode())
     target = mi.Float(image.ravel())
-    # The loss is weight · Σ mask·ρ / Σ mask; an all-ones mask is left out of the kernel.
-    flat_mask = None if np.all(mask == 1) else mi.Float(mask.ravel())
+    flat_mask = None if all_ones else mi.Float(mask.ravel())
     inv_norm = dr.opaque(mi.Float, weight / float(mask.sum(dtype=np.float64)))
     dr.eval(target, flat_mask)
-    return View(camera, light_angle, spec.lights, target, flat_mask, inv_norm, expected, digest)
+    return View(camera, light_angle, spec.lights, target, flat_mask, inv_norm, expected,
+                digest.hexdigest()[:16])
 
 
 def build_views(owner: str, scene, targets, loss: str) -> list[View]:
