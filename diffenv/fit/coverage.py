@@ -27,9 +27,9 @@ sampling) does not reach are unseen (s = 0: they never move).
 :func:`backproject` is ``init="targets"``: for a map the images depend on linearly (an
 environment seen by mirrors, glass, rough metal or SH-lit diffuse objects), texel i starts at
 Σ_p J_pi·y_p / Σ_p J_pi, the targets y averaged over the pixels that see it, weighted by how
-much (J = ∂x/∂texel: one render, two AD passes through it): the first step of the simultaneous iterative
-reconstruction technique (Gilbert 1972, "Iterative methods for the three-dimensional
-reconstruction of an object from projections", J. Theor. Biol. 36). It puts a sun's energy
+much (J = ∂x/∂texel: one render, two AD passes through it): the first step of the
+simultaneous iterative reconstruction technique (Gilbert 1972, "Iterative methods for the
+three-dimensional reconstruction of an object from projections", J. Theor. Biol. 36). It puts a sun's energy
 where the views see it before the first step, instead of hundreds of log-radiance steps.
 """
 
