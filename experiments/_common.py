@@ -84,7 +84,8 @@ class ErrorTracker:
     Args:
         name (str): the fitted parameter to score.
         shape (tuple): the shape ``score`` receives the map in.
-        every (int): score at iteration 1 and every ``every`` iterations.
+        every (int): score at the start (iteration 0, :class:`diffenv.fit.Progress`), at
+            iteration 1 and every ``every`` iterations.
         score (callable): fitted map (numpy, ``shape``) -> tuple of numbers.
     """
 
@@ -112,6 +113,11 @@ class ErrorTracker:
         scores = tuple(self.score(value))
         self.own_time += time.perf_counter() - start
         self.rows.append((progress.iteration, done) + scores)
+
+
+def row_at(rows, iteration: int):
+    """The tracker row of ``iteration`` (the first row at or after it)."""
+    return next((row for row in rows if row[0] >= iteration), rows[-1])
 
 
 def reset_peak_rss() -> None:

@@ -247,7 +247,9 @@ def prb_peer_fit(scene, images, sets, truth, score, args, frozen: bool):
     targets = [mi.TensorXf(image) for image in images]
     positions = [mi.Point3f(*lights[0].position) for lights in sets]
     step = dr.freeze(_prb_target_loss) if frozen else _prb_target_loss
-    rows, own, start = [], 0.0, time.perf_counter()
+    # The start, as diffenv's callback reports it (iteration 0; prb's set-up is not timed).
+    rows = [(0, 0.0) + tuple(score(np.zeros(truth.shape, np.float32)))]
+    own, start = 0.0, time.perf_counter()
     for iteration in range(args.peer_iterations):
         for index, (position, target) in enumerate(zip(positions, targets)):
             params[light] = position

@@ -57,7 +57,7 @@ from diffenv.render import render
 from diffenv.scene import Material
 
 from ._common import (RESULTS, ErrorTracker, best_drop, peak_rss_mib, provenance, psnr,
-                      reset_peak_rss, rim_mask, save_curves, save_plot, sphere_scene,
+                      reset_peak_rss, rim_mask, row_at, save_curves, save_plot, sphere_scene,
                       write_text)
 
 #: Default cube face N (the recovery study's files carry no suffix at this size).
@@ -101,7 +101,7 @@ def recovery_study(args, out):
                          schedule=args.schedule)
             curves[(views, source)] = tracker.rows
             lines.append(f"| {views} | {source} | {int(seen.sum())} / {seen.size} | "
-                         f"{tracker.rows[0][2]:.2f} | {tracker.rows[-1][2]:.2f} | "
+                         f"{row_at(tracker.rows, 1)[2]:.2f} | {tracker.rows[-1][2]:.2f} | "
                          f"{result.iterations} | {result.wall_times[-1]:.2f} |")
             if source == "mitsuba":
                 fitted = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
@@ -384,10 +384,11 @@ def sky_header(args, seen, counts, flat, reference_time, glossy) -> list[str]:
     if glossy is not None:
         lines += ["", glossy]
         extra = " resolved sky PSNR (dB) | unresolved sky PSNR, not sun-dominated (dB) |"
-    return lines + ["", "| configuration | PSNR seen (dB) | sky PSNR (dB) | best sky PSNR (dB) "
-                    "| fall after best (dB) | sun power error |" + extra + " unseen texels "
-                    "(moved) | wall time (s) | time to 32 dB sky (s) | s / iteration | peak "
-                    "RSS (MiB) |", "|---" * (11 + 2 * (glossy is not None)) + "|"]
+    return lines + ["", "| configuration | PSNR seen (dB) | its fall after its best (dB) | "
+                    "sky PSNR (dB) | best sky PSNR (dB) | fall after best (dB) | sun power "
+                    "error |" + extra + " unseen texels (moved) | wall time (s) | time to 32 "
+                    "dB sky (s) | s / iteration | peak RSS (MiB) |",
+                    "|---" * (12 + 2 * (glossy is not None)) + "|"]
 
 
 def sky_row(name, rows, result, truth, rss) -> str:
@@ -400,7 +401,7 @@ def sky_row(name, rows, result, truth, rss) -> str:
     per_iteration = (result.wall_times[-1] - result.wall_times[0]) / max(
         result.iterations - 1, 1)
     extra = "".join(f" {v:.2f} |" for v in rows[-1][5:])
-    return (f"| {name} | {rows[-1][2]:.2f} | {rows[-1][3]:.2f} | "
+    return (f"| {name} | {rows[-1][2]:.2f} | {best_drop(rows, 2):.2f} | {rows[-1][3]:.2f} | "
             f"{max(r[3] for r in rows):.2f} | {best_drop(rows, 3):.2f} | "
             f"{100 * rows[-1][4]:.1f} % |{extra} {moved} | {rows[-1][1]:.1f} | {reach:.1f} | "
             f"{per_iteration:.3f} | {rss:.0f} |")
@@ -419,6 +420,45 @@ def glossy_classes_text(classes, seen, counts) -> str:
             f"{100 * SUN_DOMINATED_SHARE:.0f} % of the light in the pixels that see them "
             f"comes from the sun zone): the data there measure the sun's blurred highlight, "
             f"so they are in neither sky score. Sky texels: {counts[0]}.")
+
+
+#: Samples per pixel of each of the two independent renders of :func:`squared_bias`.
+BIAS_SPP = 32
+
+
+def squared_bias(scene, views, value: np.ndarray, spp: int = BIAS_SPP) -> float:
+    """The L2 data term of the map ``value`` without the renders' noise: the mean over the
+    views of Σ_p m_p·(x¹_p − y_p)(x²_p − y_p) / Σ_p m_p for two renders x¹, x² of
+    independent samples (E[(x¹ − y)(x² − y)] = (E x − y)², as the fit's decorrelated
+    gradient), y the targets and m their masks (:class:`diffenv.fit.targets.View`)."""
+    from diffenv.fit.targets import render_view
+    probing = scene.replace(parameters={"environment": mi.TensorXf(
+        np.ascontiguousarray(value, dtype=np.float32))})
+    total = mi.Float(0.0)
+    for view in views:
+        first, second = (render_view(probing, view, spp, seed).array for seed in (11, 12))
+        mask = 1.0 if view.mask is None else view.mask
+        weight = 1.0 / (dr.width(first) if view.mask is None else dr.sum(view.mask))
+        total = total + dr.sum((first - view.target) * (second - view.target) * mask) * weight
+    return float(total.numpy()[0]) / len(views)
+
+
+def mismatch_lines(scene, images, truth, finals: dict) -> list[str]:
+    """How well the true map and the fitted ones explain the targets (:func:`squared_bias`):
+    a fitted map below the truth is what the data term prefers to the truth."""
+    from diffenv.fit.targets import build_views
+    views = build_views("mismatch", scene, images, "l2")
+    maps = {"the true map": truth, "the flat start (0.5)": np.full_like(truth, 0.5), **finals}
+    bias = {name: squared_bias(scene, views, value) for name, value in maps.items()}
+    lines = ["", f"The data term without the renders' noise (`squared_bias`: two independent "
+             f"{BIAS_SPP}-spp renders per view, mean over masked pixels and views), of the "
+             f"true map and of every fit's result. A fitted map *below* the truth explains "
+             f"the targets better than the truth does: the L2 fit's minimum is not the true "
+             f"map, whatever the optimiser.", "",
+             "| map | (E x − y)² | / the true map's |", "|---|---|---|"]
+    lines += [f"| {name} | {value:.4g} | {value / bias['the true map']:.3g} |"
+              for name, value in bias.items()]
+    return lines
 
 
 def profile_lines(profile: dict, views: int) -> list[str]:
@@ -444,22 +484,26 @@ def sky_study(args, out):
     score, sky_count, sun_count = sky_scores(truth, seen, sun_direction, classes)
     if classes is not None:
         glossy = glossy_classes_text(classes, seen, (sky_count, sun_count))
-    curves, lines = {}, sky_header(args, seen, (sky_count, sun_count),
-                                   score(np.full_like(truth, 0.5)), reference_time, glossy)
+    curves, finals, lines = {}, {}, sky_header(args, seen, (sky_count, sun_count),
+                                               score(np.full_like(truth, 0.5)), reference_time,
+                                               glossy)
     for name, config in SKY_CONFIGS.items():
         if args.sky_configs and name not in args.sky_configs:
             continue
         rows, result, rss = sky_fit(scene, images, truth, score, config, args)
         curves[name] = rows
         lines.append(sky_row(name, rows, result, truth, rss))
+        value = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
+        finals[name] = value
         if len(curves) == 1:
-            value = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
             error = np.abs(np.log(value) - np.log(truth)) * seen[..., None]
             write_image(os.path.join(out, f"{sky_name(args)}_error.png"),
                         np.clip(CubeMap(error).to_cross() / 2, 0, 1), srgb=False)
     save_curves(os.path.join(out, f"{sky_name(args)}.png"), curves,
                 (3, "sky PSNR over seen texels (dB)"),
                 (2, "PSNR over seen texels, peak = sun (dB)"))
+    if args.sky_mismatch:
+        lines += mismatch_lines(scene, images, truth, finals)
     if args.sky_profile:
         lines += profile_lines(iteration_profile(scene, [t.image for t in images], truth),
                                len(images))
@@ -856,6 +900,9 @@ def main(argv=None) -> int:
     parser.add_argument("--sky-exact-emitter", action="store_true",
                         help="targets from the cube map itself (diffenv's exact map emitter) "
                              "instead of Mitsuba's envmap of it resampled to 4N rows")
+    parser.add_argument("--sky-mismatch", action="store_true",
+                        help="score the true and the fitted maps against the targets "
+                             "(squared_bias)")
     parser.add_argument("--sky-profile", action="store_true",
                         help="time one iteration's parts (forward, backward, Adam)")
     parser.add_argument("--sky-configs", nargs="+", default=None,

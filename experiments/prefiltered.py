@@ -50,7 +50,7 @@ from diffenv.render import clear_lighting_cache, render
 from diffenv.scene import Material, Scene
 from diffenv.scene_toml import load_scene, scene_from_dict
 
-from ._common import (CAMERA_ORIGINS, RESULTS, ErrorTracker, provenance, sphere_scene,
+from ._common import (CAMERA_ORIGINS, RESULTS, ErrorTracker, provenance, row_at, sphere_scene,
                       write_text)
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -376,7 +376,7 @@ def fit_markdown(results: dict, args) -> str:
             return f"{p:.2f} ({t:.2f} s)"
 
         lines.append(f"| {name} | {source} | {views} | {r['seen']} / {r['texels']} | "
-                     f"{rows[0][2]:.2f} | {at(0.25)} | {at(0.5)} | {rows[-1][2]:.2f} | "
+                     f"{row_at(rows, 1)[2]:.2f} | {at(0.25)} | {at(0.5)} | {rows[-1][2]:.2f} | "
                      f"{_best(rows):.2f} | {r['wall_time']:.2f} | "
                      f"{r['wall_time'] / max(r['iterations'], 1):.4f} | "
                      f"{_time_to(rows, goals.get(views, math.inf))} | "
