@@ -120,9 +120,11 @@ def test03_resume_matches_uninterrupted(np_rng, tmp_path):
     meta = json.loads((tmp_path / "metadata.json").read_text())
     assert meta["interrupted"] and meta["iterations_completed"] == 7, meta
     assert (tmp_path / CHECKPOINT_NAME).is_file() and (tmp_path / "environment.exr").is_file()
+    calls = []
     resumed = fit(mirror_scene(truth), target, output_dir=tmp_path, resume=True,
-                  **settings)
+                  callback=lambda progress: calls.append(progress.iteration), **settings)
     assert resumed.resumed_from == 7 and resumed.iterations == 12
+    assert calls == list(range(8, 13)), f"a resumed fit reports no start: {calls}"
     a, b = np.array(straight.params["environment"]), np.array(resumed.params["environment"])
     # Usually bitwise equal; but the texel gradients are scatter-adds whose atomic order across
     # CPU threads can vary between runs (float addition is not associative), which changes the
@@ -136,14 +138,21 @@ def test03_resume_matches_uninterrupted(np_rng, tmp_path):
 
 
 def test04_resume_refuses_changed_settings(np_rng, tmp_path):
-    """Resuming with a different learning rate is refused, naming the setting."""
+    """Resuming with a different learning rate, target image or target weight is refused,
+    naming the setting."""
     truth = cube_truth(np_rng)
     target = mirror_target(truth)
     fit(mirror_scene(truth), [target], iterations=2, lr=0.05, output_dir=tmp_path,
         comparison=False)
     with pytest.raises(ValueError, match="lr: checkpoint"):
-        fit(mirror_scene(truth), [target], iterations=4, lr=0.01, output_dir=tmp_path,
+        fit(mirror_scene(truth), [target], iterations=4, lr=0.05 / 5, output_dir=tmp_path,
             resume=True)
+    changed = np.array(target, copy=True)
+    changed[0, 0, 0] += 1e-3
+    for other in (changed, Target(target, weight=2.0)):
+        with pytest.raises(ValueError, match="targets: checkpoint"):
+            fit(mirror_scene(truth), [other], iterations=4, lr=0.05, output_dir=tmp_path,
+                resume=True)
 
 
 @pytest.mark.parametrize("kwargs, error, match", [

@@ -241,7 +241,7 @@ class _Run:
     reporting: Reporting
     plan: LevelPlan
     stage: Stage                   # the current level's parameters and optimiser
-    fingerprint: dict
+    fingerprint: dict | None       # None without an output_dir
     history: History | None = None
     completed: int = 0
     resumed_from: int | None = None
@@ -261,8 +261,9 @@ class _Run:
         fitted = {p.name for p in params}
         held = scene.replace(parameters={name: dr.detach(m.data) for name, m in
                                          scene_maps(scene).items() if name not in fitted})
-        stamp = fingerprint(params, views, optimisation, bounds, plan)
         checkpoint, out = None, reporting.output_dir
+        # Only checkpoints and outputs use the fingerprint (it hashes every target).
+        stamp = None if out is None else fingerprint(params, views, optimisation, bounds, plan)
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
             if reporting.resume and (out / CHECKPOINT_NAME).is_file():

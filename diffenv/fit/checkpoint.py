@@ -51,7 +51,7 @@ def fingerprint(params: list[Parameter], views: list[View], optimisation: Optimi
         "lr": [p.lr for p in params],
         "smoothness": [list(p.smoothness) if p.smoothness else None for p in params],
         "initial": [hashlib.sha256(p.initial.tobytes()).hexdigest()[:16] for p in params],
-        "targets": [v.digest for v in views], "cameras": [v.camera for v in views],
+        "targets": [v.digest() for v in views], "cameras": [v.camera for v in views],
         "light_angles": [v.light_angle for v in views],
         "lights": [repr(v.lights) for v in views], "loss": o.loss, "spp": o.spp,
         "seed": o.seed, "views_per_iteration": o.views_per_iteration,

@@ -64,7 +64,16 @@ class View:
     mask: mi.Float | None          # flat per-entry mask weights (None: all 1)
     inv_norm: mi.Float             # opaque weight / Σ mask
     shape: tuple
-    digest: str                    # of image, mask and weight (the checkpoint fingerprint)
+    weight: float
+
+    def digest(self) -> str:
+        """A hash of the image, mask and weight (the checkpoint fingerprint's; a host read,
+        so only fits that write checkpoints compute it)."""
+        digest = hashlib.sha256(np.ascontiguousarray(self.target.numpy()))
+        digest.update(b"mask:ones" if self.mask is None else
+                      np.ascontiguousarray(self.mask.numpy()))
+        digest.update(repr(self.weight).encode())
+        return digest.hexdigest()[:16]
 
 
 def _as_image(owner: str, what: str, value, linear: bool = True) -> np.ndarray:
@@ -141,19 +150,13 @@ def _view(owner: str, scene, index: int, item, loss: str) -> View:
     mask = _target_mask(owner, what, spec.mask, expected)
     light_angle = None if spec.light_angle is None else \
         _checks.real(owner, f"{what}.light_angle (degrees)", spec.light_angle)
-    # The loss is weight · Σ mask·ρ / Σ mask; an all-ones mask is left out of the kernel
-    # (and of the digest: hashing the buffers in place, without concatenating copies, keeps
-    # twelve 256² targets' checks at a few milliseconds).
-    all_ones = bool(np.all(mask == 1))
-    digest = hashlib.sha256(image)
-    digest.update(b"mask:ones" if all_ones else mask)
-    digest.update(repr(weight).encode())
+    # The loss is weight · Σ mask·ρ / Σ mask; an all-ones mask is left out of the kernel.
     target = mi.Float(image.ravel())
-    flat_mask = None if all_ones else mi.Float(mask.ravel())
+    flat_mask = None if np.all(mask == 1) else mi.Float(mask.ravel())
     inv_norm = dr.opaque(mi.Float, weight / float(mask.sum(dtype=np.float64)))
     dr.eval(target, flat_mask)
     return View(camera, light_angle, spec.lights, target, flat_mask, inv_norm, expected,
-                digest.hexdigest()[:16])
+                weight)
 
 
 def build_views(owner: str, scene, targets, loss: str) -> list[View]:
