@@ -243,8 +243,8 @@ def test09_step_scales():
 def test10_resume_across_a_level_change_is_exact(tmp_path):
     """Two levels (6×4², then 6×8²) of 6 iterations each. A fit interrupted right after the
     last coarse iteration (its checkpoint holds the coarse θ and level 0), or right after the
-    first fine one, resumes to the uninterrupted fit's maps and losses (to float-atomic rounding): the
-    level change is rebuilt from the saved θ by the same seeded steps."""
+    first fine one, resumes to the uninterrupted fit's maps and losses (to float-atomic
+    rounding): the level change is rebuilt from the saved θ by the same seeded steps."""
     truth = cube_truth(n=8)
     target = [Target(np.array(render(mirror_scene(truth), spp=4)), camera=0)]
     settings = dict(iterations=12, lr=0.05, init=0.5, levels=(1, 1), log_interval=4,

@@ -29,8 +29,9 @@ environment seen by mirrors, glass, rough metal or SH-lit diffuse objects), texe
 Σ_p J_pi·y_p / Σ_p J_pi, the targets y averaged over the pixels that see it, weighted by how
 much (J = ∂x/∂texel: one render, two AD passes through it): the first step of the
 simultaneous iterative reconstruction technique (Gilbert 1972, "Iterative methods for the
-three-dimensional reconstruction of an object from projections", J. Theor. Biol. 36). It puts a sun's energy
-where the views see it before the first step, instead of hundreds of log-radiance steps.
+three-dimensional reconstruction of an object from projections", J. Theor. Biol. 36). It
+puts a sun's energy where the views see it before the first step, instead of hundreds of
+log-radiance steps.
 """
 
 from __future__ import annotations

@@ -5,9 +5,9 @@ A fit with L levels optimises every parameter first on its texel grid halved L �
 halved L − 2 times, ..., and last at the map's own resolution. At a level change the optimised
 variable θ (log radiance or heights, :mod:`diffenv.fit.params`) is resampled onto the finer
 grid (plus the detail of the initial θ the coarser grid could not hold,
-:mod:`diffenv.fit.stage`) and Adam starts afresh there, as Mitsuba's multi-resolution tutorials do when they
-assign an upsampled tensor to the optimiser (Dr.Jit 1.5, ``drjit/opt.py``: a parameter of
-another shape resets its state). A coarse texel is seen by many pixels, so its gradient is
+:mod:`diffenv.fit.stage`) and Adam starts afresh there, as Mitsuba's multi-resolution
+tutorials do when they assign an upsampled tensor to the optimiser (Dr.Jit 1.5,
+``drjit/opt.py``: a parameter of another shape resets its state). A coarse texel is seen by many pixels, so its gradient is
 well determined and the low frequencies converge in few steps; the fine levels only refine.
 
 Resampling (:func:`resample`) follows each map's own texel convention, so the finer map

@@ -64,7 +64,7 @@ class View:
     mask: mi.Float | None          # flat per-entry mask weights (None: all 1)
     inv_norm: mi.Float             # opaque weight / Σ mask
     shape: tuple
-    weight: float
+    weight: float                  # Target.weight (checked > 0)
 
     def digest(self) -> str:
         """A hash of the image, mask and weight (the checkpoint fingerprint's; a host read,
