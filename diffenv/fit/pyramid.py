@@ -7,8 +7,9 @@ variable θ (log radiance or heights, :mod:`diffenv.fit.params`) is resampled on
 grid (plus the detail of the initial θ the coarser grid could not hold,
 :mod:`diffenv.fit.stage`) and Adam starts afresh there, as Mitsuba's multi-resolution
 tutorials do when they assign an upsampled tensor to the optimiser (Dr.Jit 1.5,
-``drjit/opt.py``: a parameter of another shape resets its state). A coarse texel is seen by many pixels, so its gradient is
-well determined and the low frequencies converge in few steps; the fine levels only refine.
+``drjit/opt.py``: a parameter of another shape resets its state). A coarse texel is seen by
+many pixels, so its gradient is well determined and the low frequencies converge in few
+steps; the fine levels only refine.
 
 Resampling (:func:`resample`) follows each map's own texel convention, so the finer map
 renders like the coarser one up to interpolation error:
