@@ -47,15 +47,34 @@ def light_sets(count=6):
     return sets
 
 
-def smooth_targets(size: int, lights: int):
-    """(scene, truth, targets): a lit sphere with :func:`smooth_heights`, its noise-free
-    targets (pixel centres) under :func:`light_sets`, and the truth."""
-    scene = lit_sphere(size=size)
+def truth_targets(scene, lights: int):
+    """(truth, targets): :func:`smooth_heights` on object 0 of ``scene`` and its noise-free
+    targets (pixel centres) under :func:`light_sets`; the object is left flat."""
     truth = smooth_heights()
     scene.objects[0].bump = HeightMap(truth, scale=SCALE)
     targets = [Target(np.array(render(scene.replace(lights=each), jitter=False)), camera=0,
                       lights=each) for each in light_sets(lights)]
-    return scene, truth, targets
+    scene.objects[0].bump = HeightMap(np.zeros_like(truth), scale=SCALE)
+    return truth, targets
+
+
+def smooth_targets(size: int, lights: int):
+    """(scene, truth, targets) of :func:`truth_targets` for a lit sphere."""
+    scene = lit_sphere(size=size)
+    return (scene,) + truth_targets(scene, lights)
+
+
+def slope_errors(scene, truth, targets):
+    """Photometric stereo's slopes on ``targets`` against the truth's cell slopes: (solved
+    cells, the true slopes (x, y), and per axis the mean |error| over the solved cells as a
+    share of the true slopes' mean size there)."""
+    views = build_views("test", scene, targets, "l2")
+    d_u, d_v, solved = photometric_slopes(scene, "objects.0.bump", views)
+    true_x, true_y = cell_slopes(truth)
+    errors = tuple(np.abs(fitted - true)[solved].mean() / np.abs(true[solved]).mean()
+                   for fitted, true in ((d_u / (WIDTH * SCALE), true_x),
+                                        (d_v / (HEIGHT * SCALE), true_y)))
+    return solved, (true_x, true_y), views, errors
 
 
 def cell_slopes(heights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -72,26 +91,15 @@ def test01_recovers_a_smooth_height_map():
     lights: the solved cells' slopes match the truth's cell-mean bilinear derivatives, and
     the integrated heights' slopes there are close to the truth's, far closer than a flat
     start's."""
-    scene = lit_sphere()
-    truth = smooth_heights()
-    scene.objects[0].bump = HeightMap(truth, scale=SCALE)
-    sets = light_sets()
-    images = [np.array(render(scene.replace(lights=lights), jitter=False)) for lights in sets]
-    scene.objects[0].bump = HeightMap(np.zeros_like(truth), scale=SCALE)
-    views = build_views("test", scene, [Target(image, camera=0, lights=lights)
-                                        for image, lights in zip(images, sets)], "l2")
-    d_u, d_v, solved = photometric_slopes(scene, "objects.0.bump", views)
+    scene, truth, targets = smooth_targets(size=96, lights=6)
+    solved, (true_x, true_y), views, errors = slope_errors(scene, truth, targets)
     # the camera sees the front hemisphere; pixels with a light near their horizon and
     # silhouette pixels are left out: 28 % of the cells are solved
     assert solved.mean() > 0.2, solved.mean()
-    true_x, true_y = cell_slopes(truth)
     # what is left: the first-order model (0.2 % for these ~3° tilts) and the pooling of
     # pixel-centre samples whose bilinear derivatives vary across the cell (measured 6.5 %
     # and 3.4 % of the slopes' mean size); slopes that ignore the data are off by 100 %
-    error = np.abs(d_u / (WIDTH * SCALE) - true_x)[solved].mean()
-    assert error < 0.15 * np.abs(true_x[solved]).mean(), error
-    error = np.abs(d_v / (HEIGHT * SCALE) - true_y)[solved].mean()
-    assert error < 0.15 * np.abs(true_y[solved]).mean(), error
+    assert max(errors) < 0.15, errors
     start = photometric_heights(scene, "objects.0.bump", views)
     assert start.shape == truth.shape and start.dtype == np.float32
     assert abs(float(start.mean())) < 1e-5          # heights up to a constant: mean 0
@@ -170,23 +178,13 @@ def test06_a_plane_too():
         "camera": {"origin": [0, 0, 3.5], "fov": 40, "width": 96, "height": 96},
         "objects": [{"shape": "rectangle", "material": "diffuse", "color": [0.6, 0.6, 0.6],
                      "bump": {"pattern": "bumps"}}]})
-    truth = smooth_heights()
-    scene.objects[0].bump = HeightMap(truth, scale=SCALE)
-    sets = light_sets()
-    views = build_views("test", scene, [
-        Target(np.array(render(scene.replace(lights=lights), jitter=False)), camera=0,
-               lights=lights) for lights in sets], "l2")
-    scene.objects[0].bump = HeightMap(np.zeros_like(truth), scale=SCALE)
-    d_u, d_v, solved = photometric_slopes(scene, "objects.0.bump", views)
+    truth, targets = truth_targets(scene, lights=6)
+    solved, (true_x, true_y), views, errors = slope_errors(scene, truth, targets)
     # the quad fills most of the view: measured 97 % of the cells solved
     assert solved.mean() > 0.9, solved.mean()
-    true_x, true_y = cell_slopes(truth)
     # measured 2.2 % and 2.3 % of the slopes' mean size (first-order model, pooling); a
     # start that ignores the data is off by 100 %
-    error = np.abs(d_u / (WIDTH * SCALE) - true_x)[solved].mean()
-    assert error < 0.1 * np.abs(true_x[solved]).mean(), error
-    error = np.abs(d_v / (HEIGHT * SCALE) - true_y)[solved].mean()
-    assert error < 0.1 * np.abs(true_y[solved]).mean(), error
+    assert max(errors) < 0.1, errors
     fitted_x, fitted_y = cell_slopes(photometric_heights(scene, "objects.0.bump", views))
     error = (np.abs(fitted_x - true_x) + np.abs(fitted_y - true_y))[solved].mean()
     size = (np.abs(true_x) + np.abs(true_y))[solved].mean()
