@@ -351,18 +351,19 @@ def peer_tables(curves, counts, args, shape, lights, flat, check) -> list[str]:
              f"prb's best error, {best:.3f}°, first reached at {first_best:.2f} s (the flat "
              f"start's error: {flat:.3f}°). Frozen and plain prb agree to {check:.1e} in the "
              f"heights after 3 iterations.",
-             "", "| method | iterations | final normal error (°) | best (°) | rise after best "
-             "(°) | height RMS | total time (s) | s / iteration | time to the goal (s) | "
-             "prb's first time / this | prb's total time / this | time to prb's best (s) | "
-             "prb's time to its best / this |", "|---" * 13 + "|"]
+             "", "| method | iterations | start: normal error (°) / time (s) | final normal "
+             "error (°) | best (°) | rise after best (°) | height RMS | total time (s) | "
+             "s / iteration | time to the goal (s) | prb's first time / this | prb's total "
+             "time / this | time to prb's best (s) | prb's time to its best / this |",
+             "|---" * 14 + "|"]
     for name, rows in curves.items():
         if rows is None:
-            lines.append(f"| {name} | {counts[name]} |" + " |" * 11)
+            lines.append(f"| {name} | {counts[name]} |" + " |" * 12)
             continue
         reach = next((t for _, t, _, a in rows if a <= goal), math.nan)
         reach_best = next((t for _, t, _, a in rows if a <= best), math.nan)
-        lines.append(f"| {name} | {counts[name]} | {rows[-1][3]:.3f} | "
-                     f"{min(r[3] for r in rows):.3f} | "
+        lines.append(f"| {name} | {counts[name]} | {rows[0][3]:.3f} / {rows[0][1]:.2f} | "
+                     f"{rows[-1][3]:.3f} | {min(r[3] for r in rows):.3f} | "
                      f"{best_drop(rows, 3, higher_is_better=False):.3f} | {rows[-1][2]:.3g} | "
                      f"{rows[-1][1]:.1f} | {rows[-1][1] / counts[name]:.3f} | {reach:.2f} | "
                      f"{first / reach:.1f}× | {reference[-1][1] / reach:.1f}× | "

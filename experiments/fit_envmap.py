@@ -759,14 +759,15 @@ def peer_tables(curves, finals, truth, seen, goal, views, args, rss, counts, che
              f"scoring's own time taken out; diffenv's clock starts at the `fit()` call "
              f"(back-projection, probes and first-use tracing and compilation counted; the "
              f"process's LLVM kernel cache on disk was warm for both tools).", "",
-             "| method | iterations | final PSNR (dB) | best PSNR (dB) | fall after best (dB) | "
-             "total time (s) | s / iteration | time to the goal (s) | prb's first time / "
-             "this | prb's total time / this | time to prb's best (s) | prb's time to its "
-             "best / this | final PSNR without the pole rows (dB) | peak RSS (MiB) |",
-             "|---" * 14 + "|"]
+             "| method | iterations | start: PSNR (dB) / time (s) | final PSNR (dB) | best "
+             "PSNR (dB) | fall after best (dB) | total time (s) | s / iteration | time to the "
+             "goal (s) | prb's first time / this | prb's total time / this | time to prb's "
+             "best (s) | prb's time to its best / this | final PSNR without the pole rows "
+             "(dB) | peak RSS (MiB) |", "|---" * 15 + "|"]
     for name, rows in curves.items():
         reach = _first_time(rows, goal)
-        lines.append(f"| {name} | {counts[name]} | {rows[-1][2]:.2f} | "
+        lines.append(f"| {name} | {counts[name]} | {rows[0][2]:.2f} / {rows[0][1]:.2f} | "
+                     f"{rows[-1][2]:.2f} | "
                      f"{max(p for _, _, p in rows):.2f} | {best_drop(rows):.2f} | "
                      f"{rows[-1][1]:.1f} | {rows[-1][1] / counts[name]:.3f} | {reach:.2f} | "
                      f"{prb_reach / reach:.1f}× | {prb_total / reach:.1f}× | "
