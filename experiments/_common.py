@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import shlex
 import time
 from pathlib import Path
 from typing import Callable
@@ -187,9 +188,10 @@ def write_text(path, text: str) -> None:
 
 
 def provenance(script: str, argv) -> str:
-    """The first lines of a results file: the command that made it and the libraries used."""
+    """The first lines of a results file: the command that made it (shell-quoted: a
+    configuration name with spaces is one argument) and the libraries used."""
     load = ", ".join(f"{value:.1f}" for value in os.getloadavg())
-    return (f"Command: `python -m experiments.{script} {' '.join(argv)}`  \n"
+    return (f"Command: `{shlex.join(['python', '-m', f'experiments.{script}', *argv])}`  \n"
             f"Variant {mi.variant()}, Mitsuba {mi.__version__}, Dr.Jit {dr.__version__}, "
             f"{os.cpu_count()} CPU threads visible; load average at the start {load} (the "
             f"machine is shared: wall times vary with it).\n\n")

@@ -295,21 +295,28 @@ def test11_coarse_level_outputs_have_full_resolution():
 def test12_init_from_targets():
     """init="targets" back-projects the targets: for a constant environment every seen
     texel starts at that constant (a weighted average of equal pixels), unseen ones at the
-    targets' mean; the fit's first loss is then that of the truth, far below a flat start."""
+    targets' mean, with either lookup of the differentiated render (its texels "seen" are
+    those that lookup reaches); the fit's first loss is then that of the truth, far below a
+    flat start. The caller's map keeps its own filter."""
     scene = mirror_scene(np.full((6, 4, 4, 3), 0.7, np.float32))
     target = np.array(render(scene, spp=4))
     views = build_views("test", scene, [target], "l2")
-    start = backproject(scene, "environment", views)
-    seen = texel_coverage(scene)
-    np.testing.assert_allclose(start[seen], 0.7, rtol=1e-5)
-    np.testing.assert_allclose(start[~seen], target.mean(), rtol=1e-5)
-    # At spp 1 (what fit() uses by default) both passes share their samples too: still an
-    # exact average where those samples reach (rtol: float32 sums of ~10² weights).
-    start = backproject(scene, "environment", views, spp=1)
-    seen = texel_coverage(scene, spp=1)
-    assert seen.any()
-    np.testing.assert_allclose(start[seen], 0.7, rtol=1e-5)
-    np.testing.assert_allclose(start[~seen], target.mean(), rtol=1e-5)
+    for lookup in ("nearest", "linear"):
+        looked_up = mirror_scene(np.full((6, 4, 4, 3), 0.7, np.float32), filter=lookup)
+        # At spp 1 (what fit() uses by default) both passes share their samples too: still
+        # an exact average where those samples reach (rtol: float32 sums of ~10² weights).
+        for spp in (4, 1):
+            start = backproject(scene, "environment", views, spp=spp, filter=lookup)
+            seen = texel_coverage(looked_up, spp=spp)
+            assert seen.any(), (lookup, spp)
+            np.testing.assert_allclose(start[seen], 0.7, rtol=1e-5)
+            # the others: filled from reached neighbours (test16) or the targets' mean
+            others = start[~seen]
+            assert np.all(np.isclose(others, 0.7, rtol=1e-5)
+                          | np.isclose(others, target.mean(), rtol=1e-5)), (lookup, spp)
+    assert scene.environment.filter == "linear"
+    with pytest.raises(ValueError, match="backproject\\(\\): filter must be one of"):
+        backproject(scene, "environment", views, filter="cubic")
     losses = {}
     for init in ("targets", 0.2):
         losses[init] = fit(scene, [target], iterations=1, init=init, comparison=False).losses[0]
@@ -364,3 +371,56 @@ def test14_backprojection_passes_share_one_render():
         assert np.abs(alone).max() > 0
         # the same float32 atomics, summed in another order (rtol: a few ulp of ~10² terms)
         np.testing.assert_allclose(gradient, alone, rtol=1e-5, atol=1e-6 * np.abs(alone).max())
+
+
+def test15_nearest_backprojection_is_the_mean_of_each_texels_samples():
+    """With nearest lookups the back-projection is the plain mean of the targets over the
+    samples that land in each texel: a target rendered from a nearest-filtered map with the
+    back-projection's own samples (spp 1, seed 0) holds at each pixel exactly the texel its
+    sample reaches, so every texel reached starts at its true value; a bilinear
+    back-projection would blend its neighbours in (checked: it does not recover them)."""
+    truth = cube_truth(n=8)
+    scene = mirror_scene(truth, filter="nearest")
+    target = np.array(render(scene, spp=1, seed=0))
+    views = build_views("test", scene, [target], "l2")
+    seen = texel_coverage(scene, spp=1)
+    assert 0.2 < seen.mean() < 1, seen.mean()
+    for lookup in ("nearest", "linear"):
+        start = backproject(mirror_scene(truth), "environment", views, spp=1, filter=lookup)
+        error = np.abs(start[seen] - truth[seen]).max()
+        if lookup == "nearest":
+            assert error < 1e-5, error    # float32 ratios of sums of equal values
+        else:
+            assert error > 0.05, error    # truth's texels differ by up to 0.9
+
+
+def test16_backprojection_fills_holes_from_reached_neighbours():
+    """Samples sparser than the texels leave seen texels that no sample reaches: each takes
+    its reached 4-neighbours' sums, sweep after sweep, so exactly the texels within
+    HOLE_SWEEPS steps of a reached one start at the constant environment's value (not at
+    the targets' mean, here lowered by the black background); the rest at that mean."""
+    from diffenv.fit.coverage import HOLE_SWEEPS, _weighted_gradient
+    from diffenv.fit.prior import texel_neighbours
+    constant = np.full((64, 128, 3), 0.7, np.float32)
+    scene = scene_from_dict({**MIRROR, "camera": {**MIRROR["camera"], "width": 12,
+                                                  "height": 12}})
+    scene.environment = LatLongMap(constant)
+    target = np.array(render(scene, spp=1, seed=0))
+    # a black pixel the fit leaves out (mask 0): in the targets' mean, not in the sums
+    target[0, 0] = 0.0
+    mask = np.ones(target.shape[:2], np.float32)
+    mask[0, 0] = 0.0
+    views = build_views("test", scene, [Target(target, mask=mask)], "l2")
+    start = backproject(scene, "environment", views, spp=1)
+    # the texels the nearest lookup's samples reach, the masked pixel's left out
+    ones = _weighted_gradient(scene.replace(environment=LatLongMap(constant, filter="nearest")),
+                              "environment", views, lambda view, width: 1.0, 0, 1)
+    reached = np.any(ones > 0, axis=-1).ravel()
+    index, valid = texel_neighbours(scene.environment, (1, 64, 128))
+    near = reached.copy()
+    for _ in range(HOLE_SWEEPS):
+        near = near | np.any(near[index] & valid, axis=0)
+    constant_start = np.all(np.isclose(start, 0.7, rtol=1e-5), axis=-1).ravel()
+    assert (near & ~reached).sum() > reached.sum(), "the samples leave holes"
+    np.testing.assert_array_equal(constant_start, near)
+    np.testing.assert_allclose(start.reshape(-1, 3)[~near], target.mean(), rtol=1e-5)

@@ -31,11 +31,22 @@ much (J = ∂x/∂texel: one render, two AD passes through it): the first step o
 simultaneous iterative reconstruction technique (Gilbert 1972, "Iterative methods for the
 three-dimensional reconstruction of an object from projections", J. Theor. Biol. 36). It
 puts a sun's energy where the views see it before the first step, instead of hundreds of
-log-radiance steps.
+log-radiance steps. The render it differentiates looks the map up with nearest filtering
+(:data:`BACKPROJECTION_FILTER`): each sample then credits the one texel its direction falls
+in, and texel i starts at the mean of those samples' targets (a box kernel, not the bilinear
+lookup's tent). The two backward passes are most of the back-projection's cost, and they
+are scatter-adds, one per texel and channel a sample reaches: 3 per sample instead of 12.
+Where the samples are sparser than the texels, some seen texels get none: such a hole takes
+the summed numerators and denominators of its reached 4-neighbours, sweep after sweep
+(:data:`HOLE_SWEEPS`; normalized convolution, Knutsson & Westin 1993, "Normalized and
+differential convolution", CVPR), so it starts at its neighbourhood's average, not at the
+targets' mean (under a sun, a mean far above the sky's radiance). Texels farther than that
+from every sample start at the targets' mean.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import drjit as dr
@@ -43,11 +54,13 @@ import mitsuba as mi
 import numpy as np
 
 from .. import _checks
+from ..maps import _sampling
 from ..render import render
 from .params import grid_layout, resolve_parameter
 
 __all__ = ["texel_coverage", "PROBE_PAIRS", "PROBE_SPP", "POINT_CONTRAST", "Probes", "probe",
-           "information", "scales_of", "step_scales", "backproject"]
+           "information", "scales_of", "step_scales", "backproject", "BACKPROJECTION_FILTER",
+           "HOLE_SWEEPS"]
 
 #: Random-sign vectors per view, each rendered twice (independent samples), that estimate
 #: the information F of :func:`step_scales` and the contrast of :func:`probe`.
@@ -56,6 +69,11 @@ PROBE_PAIRS = 2
 #: samples out); the first samples as :func:`texel_coverage` does and decides the unseen set.
 PROBE_SPP = 1
 COVERAGE_SPP = 4
+#: The texel filter of the render :func:`backproject` differentiates (module docstring).
+BACKPROJECTION_FILTER = "nearest"
+#: Sweeps of :func:`backproject`'s hole filling: a texel no sample reaches takes its reached
+#: 4-neighbours' sums if one lies within this many texels (module docstring).
+HOLE_SWEEPS = 4
 #: The contrast ratio of a texel whose pixels' footprints are points (bilinear lookups,
 #: module docstring): E[(J_i − J_j)²] / E[J_i² + J_j²] = 3/4 for 1-D linear interpolation.
 POINT_CONTRAST = 0.75
@@ -198,16 +216,47 @@ def probe(scene, name: str, views) -> Probes:
                   ratio.reshape(texel_shape), unseen.reshape(texel_shape))
 
 
-def backproject(scene, name: str, views, spp: int = COVERAGE_SPP) -> np.ndarray:
+def backproject(scene, name: str, views, spp: int = COVERAGE_SPP,
+                filter: str = BACKPROJECTION_FILTER) -> np.ndarray:
     """The back-projected targets (module docstring) for the environment ``name`` of
     ``scene``, shaped like its data; texels no view sees get the mean of the targets. Both
     passes use the same ``spp`` samples (seed 0), so the ratio weighs each texel's pixels
-    consistently at any spp; :func:`diffenv.fit.fit` samples them as its iterations do."""
-    ones, weighted = _weighted_gradients(scene, name, views, (
+    consistently at any spp; :func:`diffenv.fit.fit` samples them as its iterations do.
+    ``filter`` is the lookup of the differentiated render ("nearest" or "linear": the map's
+    own J)."""
+    filter = _sampling.check_filter("backproject()", filter)
+    obj, _ = resolve_parameter(scene, name)
+    looked_up = copy.copy(obj)       # the caller's map is not touched
+    looked_up.filter = filter
+    ones, weighted = _weighted_gradients(scene.replace(environment=looked_up), name, views, (
         lambda view, width: 1.0, lambda view, width: view.target), 0, spp)
+    ones, weighted = _filled(obj, ones, weighted)
     seen = ones > 0
     fallback = float(dr.mean(dr.concat([view.target for view in views]))[0])
     return np.where(seen, weighted / np.where(seen, ones, 1.0), fallback)
+
+
+def _filled(map_obj, ones: np.ndarray, weighted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`backproject`'s two sums (data-shaped) with the holes filled: up to
+    :data:`HOLE_SWEEPS` Jacobi sweeps in which every texel with no weight in any channel takes
+    the sums of its 4-neighbours that have some (module docstring)."""
+    from .prior import texel_neighbours
+    shape = ones.shape
+    ones, weighted = _texels(ones, shape).copy(), _texels(weighted, shape).copy()
+    index = valid = None
+    for _ in range(HOLE_SWEEPS):
+        holes = np.flatnonzero(~np.any(ones > 0, axis=-1))
+        if holes.size == 0:
+            break
+        if index is None:
+            index, valid = texel_neighbours(map_obj, grid_layout(shape)[0])
+        near, exists = index[:, holes], valid[:, holes, None]
+        sums = [(values[near] * exists).sum(axis=0) for values in (ones, weighted)]
+        reached = np.any(sums[0] > 0, axis=-1)
+        if not reached.any():
+            break
+        ones[holes[reached]], weighted[holes[reached]] = (v[reached] for v in sums)
+    return ones.reshape(shape), weighted.reshape(shape)
 
 
 def information(scene, name: str, views) -> tuple[np.ndarray, np.ndarray]:
