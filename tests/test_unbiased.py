@@ -126,23 +126,26 @@ def test_a_closed_bump_mapped_sphere_leaks_no_light_into_its_reference(sky):
 @pytest.mark.parametrize("kind", ["rough_mirror", "diffuse"])
 def test_texel_gradients_match_finite_differences(sky, kind):
     """∂(pixels)/∂(texels) by AD against central differences with the same samples. The
-    sampling tables are built from the map's data, so the FD probes re-use the unperturbed
-    map's tables (a differentiable render never lets the tables carry a gradient): the
-    estimate is then linear in the texels and the two agree to float32 rounding."""
+    sampling tables and the diffuse control variate are built from the map's data, so the
+    FD probes re-use the unperturbed map's (a differentiable render never lets them carry a
+    gradient; the control variate's mean is known whatever it is): the estimate is then
+    linear in the texels and the two agree to float32 rounding."""
     base = np.asarray(procedural.bake(
         LatLongMap, (8, 16, 3), procedural.Sky(sun_direction=SUN, sun_angular_radius=20.0)
     ).data)
     material = MATERIALS[kind][0]
-    tables = prepare_sampled_lighting(_scene(LatLongMap(base), material)).lights
+    lighting = prepare_sampled_lighting(_scene(LatLongMap(base), material))
+    tables = lighting.lights
 
     def pixels(tensor):
         import diffenv.render.sampled as sampled
-        original = sampled.bright_sampler
+        originals = sampled.bright_sampler, sampled.sh_control
         sampled.bright_sampler = lambda env: tables[0]
+        sampled.sh_control = lambda env, cutoff: lighting.control
         try:
             image = render(_scene(LatLongMap(tensor), material, size=6), spp=8, seed=4)
         finally:
-            sampled.bright_sampler = original
+            sampled.bright_sampler, sampled.sh_control = originals
         return image[2:4, 2:4, :].array
 
     flat = np.argsort(-base.ravel())

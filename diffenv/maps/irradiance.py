@@ -33,9 +33,11 @@ SH_COSINE_FACTORS = (math.pi, 2 * math.pi / 3, math.pi / 4)
 MAX_GRID_RESOLUTION = 256
 
 
-def _quadrature_grid(env: EnvironmentMap, resolution: int | None
-                     ) -> tuple[mi.Vector3f, mi.Float]:
-    """World directions and solid angles of a cube grid on which to integrate ``env``."""
+def quadrature_grid(env: EnvironmentMap, resolution: int | None = None
+                    ) -> tuple[mi.Vector3f, mi.Float]:
+    """World directions and solid angles of a cube grid on which to integrate ``env``: its own
+    texels for a cube map, else faces of ``resolution`` (default max(16, H), capped at
+    :data:`MAX_GRID_RESOLUTION`)."""
     if resolution is None:
         if isinstance(env, CubeMap):
             resolution = env.resolution
@@ -67,7 +69,7 @@ def irradiance_sh(env: EnvironmentMap, resolution: int | None = None) -> mi.Colo
     if not isinstance(env, EnvironmentMap):
         raise TypeError(f"irradiance_sh(): env must be an EnvironmentMap, got "
                         f"{type(env).__name__}")
-    dirs, omega = _quadrature_grid(env, resolution)
+    dirs, omega = quadrature_grid(env, resolution)
     return sh_project(dirs, env.lookup(dirs) * omega)
 
 
@@ -123,5 +125,5 @@ def irradiance_cube(env: EnvironmentMap, resolution: int = 16,
     return CubeMap._derived(data, filter="linear", to_world=source._to_world)
 
 
-__all__ = ["irradiance_sh", "eval_irradiance", "irradiance_cube", "SH_COSINE_FACTORS",
-           "MAX_GRID_RESOLUTION"]
+__all__ = ["irradiance_sh", "eval_irradiance", "irradiance_cube", "quadrature_grid",
+           "SH_COSINE_FACTORS", "MAX_GRID_RESOLUTION"]

@@ -24,7 +24,8 @@ import drjit as dr
 import mitsuba as mi
 
 from ..sampling import qmc
-from ..sampling.cache import bright_sampler, environment_radiance
+from ..sampling.cache import bright_sampler, environment_radiance, sh_control
+from ..sampling.control import ShControl
 from ..sampling.estimator import diffuse_unbiased, specular_unbiased
 from ..sampling.texels import Radiance
 from ..scene import Scene, lit_by_environment
@@ -61,6 +62,7 @@ class SampledLighting:
     radiance: Radiance
     lights: tuple
     splits: int | None = DEFAULT_SPLITS
+    control: ShControl | None = None       # diffuse surfaces' control variate, or None
 
 
 def splits_for(lighting: SampledLighting, group: Group, conductor: bool) -> tuple[int, int]:
@@ -83,11 +85,13 @@ def prepare_sampled_lighting(scene: Scene, splits: int | None = DEFAULT_SPLITS
                 for o in scene.objects)
     if scene.environment is None or not needs:
         return None
-    lights = ()
+    lights, control = (), None
     if scene.environment_proxy is None:
         bright = bright_sampler(scene.environment)
         lights = (bright,) if bright.count else ()
-    return SampledLighting(environment_radiance(scene.environment), lights, splits)
+        if any(lit_by_environment(o.material) for o in scene.objects):
+            control = sh_control(scene.environment, bright.cutoff)
+    return SampledLighting(environment_radiance(scene.environment), lights, splits, control)
 
 
 def _pairs(surface: Surface, splits: int):
@@ -158,10 +162,14 @@ def shade_environment_diffuse_unbiased(surface: Surface, group: Group) -> mi.Col
     """Lambertian reflection of the environment by MIS (two-sided)."""
     albedo = group.per_lane(lambda m: tuple(m.color), mi.Color3f)
     splits, light_samples = splits_for(surface.lighting, group, conductor=False)
+    sky, control = surface.lighting.control, None
+    if sky is not None:             # scaled as every environment read (Surface.environment)
+        control = (lambda d: surface.scaled(sky.value(d)),
+                   lambda n: surface.scaled(sky.integral(n)))
     return diffuse_unbiased(_lookup(surface), surface.lighting.lights, surface.toward_viewer(),
                             albedo, _pairs(surface, splits), group.mask, splits,
                             visible=_visibility(surface, group), loop=symbolic_code_allowed(),
-                            light_samples=light_samples)
+                            light_samples=light_samples, control=control)
 
 
 #: The shading functions of ``estimator="unbiased"`` (:data:`.shade.SHADERS`' order).

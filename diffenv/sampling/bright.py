@@ -84,6 +84,8 @@ class BrightSampler:
     Attributes:
         count (int): the number of bright cells (0: no bright set).
         power (float): their share of the map's luminance × solid angle, in [0, 1].
+        cutoff (float | None): the luminance above which a cell is bright (None without a
+            bright set).
     """
 
     #: Never modified after it is built: a frozen render describes it once
@@ -123,8 +125,10 @@ class BrightSampler:
         chosen = dr.compress((luminance > self.threshold * level) & (weight > 0))
         self.count = dr.width(chosen)
         self.power = 0.0
+        self.cutoff = None
         if self.count == 0:
             return
+        self.cutoff = float(self.threshold * level[0])
         chosen_weight = mi.Float64(dr.gather(mi.Float, weight, chosen))
         bright_total = dr.sum(chosen_weight)
         self.power = float((bright_total / total)[0])

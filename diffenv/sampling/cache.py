@@ -17,7 +17,7 @@ import mitsuba as mi
 
 from ..maps.base import EnvironmentMap
 
-__all__ = ["CACHE_SIZE", "cached", "clear_sampler_cache", "bright_sampler",
+__all__ = ["CACHE_SIZE", "cached", "clear_sampler_cache", "bright_sampler", "sh_control",
            "environment_radiance"]
 
 #: Samplers kept (least recently used dropped first).
@@ -62,6 +62,12 @@ def bright_sampler(env: EnvironmentMap, threshold: float | None = None):
     """The cached :class:`~.bright.BrightSampler` of ``env`` (default threshold)."""
     from .bright import BRIGHT_THRESHOLD, BrightSampler
     return cached(BrightSampler, env, BRIGHT_THRESHOLD if threshold is None else threshold)
+
+
+def sh_control(env: EnvironmentMap, cutoff: float | None):
+    """The cached :class:`~.control.ShControl` of ``env`` with ``cutoff``."""
+    from .control import ShControl
+    return cached(ShControl, env, cutoff)
 
 
 def environment_radiance(env: EnvironmentMap):

@@ -136,14 +136,18 @@ class Lambert(_Technique):
         super().__init__(active, visible)
 
     def sample(self, u1: mi.Float, u2: mi.Float):
+        """(direction, f·cos/pdf, pdf, valid): the weight is that of every sampled direction
+        (the control variate's hidden part needs it where the environment does not reach,
+        :func:`estimate`); ``valid`` also requires that it does."""
         local = mi.warp.square_to_cosine_hemisphere(mi.Point2f(u1, u2))
         d = dr.detach(self.frame.to_world(local))
         pdf = local.z * dr.inv_pi
-        valid = self.active & (pdf > 0) & self.visible(d)
+        sampled = self.active & (pdf > 0)
+        valid = sampled & self.visible(d)
         if dr.grad_enabled(self.n):
-            fcos, _ = self.evaluate(d)
-            return d, dr.select(valid, fcos / dr.select(valid, pdf, 1), 0), pdf, valid
-        return d, dr.select(valid, 1.0, 0.0), pdf, valid
+            fcos = dr.maximum(dr.dot(self.n, d), 0) * dr.inv_pi
+            return d, dr.select(sampled, fcos / dr.select(sampled, pdf, 1), 0), pdf, valid
+        return d, dr.select(sampled, 1.0, 0.0), pdf, valid
 
     def evaluate(self, d: mi.Vector3f):
         cosine = dr.maximum(dr.dot(self.n, d), 0)
@@ -154,7 +158,7 @@ class Lambert(_Technique):
 
 def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: int = 1,
              heuristic: str = "power", loop: bool = False,
-             light_samples: int | None = None) -> mi.Color3f:
+             light_samples: int | None = None, control=None) -> mi.Color3f:
     """The MIS estimate of ∫ f L cos (module docstring), averaged over ``splits`` samples.
 
     Args:
@@ -174,6 +178,11 @@ def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: 
             (None: ``splits``, one with each BSDF sample). Fewer pay where a narrow lobe
             meets the sun in few pixels; the weights count them (Veach's multi-sample
             model, §9.2.2: w_t ∝ (n_t p_t)^β, each technique's sum divided by its n_t).
+        control: None, or ``(value, integral)``: a control variate L̃ (``value(d) ->
+            mi.Color3f``) and ∫ f·L̃·cos over the whole hemisphere (``integral``, per lane);
+            the estimate is then integral + MIS of f·vis·(L − L̃)·cos − the BSDF samples'
+            f·(1 − vis)·L̃·cos (:mod:`.control`). Needs a technique whose sample weight is
+            not masked by visibility (:class:`Lambert`).
     """
     owner = "estimate()"
     heuristic = _checks.choice(owner, "heuristic", heuristic, HEURISTICS)
@@ -186,8 +195,18 @@ def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: 
     if len(lights) > len(LIGHT_PAIRS):
         raise ValueError(f"{owner}: at most {len(LIGHT_PAIRS)} light techniques, got "
                          f"{len(lights)}")
+    if control is not None and not isinstance(bsdf, Lambert):
+        raise TypeError(f"{owner}: a control variate needs the Lambert technique (its sample "
+                        f"weights cover the directions the environment does not reach), got "
+                        f"{type(bsdf).__name__}")
     # BSDF densities in the weights, scaled by n_bsdf / n_light (the common 1/n_light drops)
     bsdf_scale = splits / light_samples
+    if control is not None:
+        control_value, control_integral = control
+        environment = lookup
+
+        def lookup(d, use):        # the MIS integrand's L − L̃ where the environment reaches
+            return environment(d, use) - dr.select(use, control_value(d), 0)
 
     def counted(pdf_bsdf: mi.Float) -> mi.Float:
         return pdf_bsdf if light_samples == splits else pdf_bsdf * bsdf_scale
@@ -197,7 +216,12 @@ def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: 
         d, weight, pdf, valid = bsdf.sample(*pairs(BSDF_PAIR, split))
         w = mis_weight(counted(pdf), [light.pdf(d, valid) for light in lights], heuristic)
         use = valid & (w > 0)
-        return lookup(d, use) * dr.select(use, weight * w, 0)
+        value = lookup(d, use) * dr.select(use, weight * w, 0)
+        if control is not None:
+            # L̃ where the environment does not reach: the BSDF technique's alone (no MIS)
+            hidden = ~valid & (weight != 0)
+            value -= control_value(d) * dr.select(hidden, weight, 0)
+        return value
 
     def light_sample(split) -> mi.Color3f:
         """Sample ``split`` of every light technique, MIS-weighted."""
@@ -213,9 +237,11 @@ def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: 
         return total
 
     if light_samples == splits:
-        return _average(lambda split: bsdf_sample(split) + light_sample(split), splits, loop)
-    return (_average(bsdf_sample, splits, loop)
-            + _average(light_sample, light_samples, loop))
+        total = _average(lambda split: bsdf_sample(split) + light_sample(split), splits, loop)
+    else:
+        total = (_average(bsdf_sample, splits, loop)
+                 + _average(light_sample, light_samples, loop))
+    return total if control is None else total + control_integral
 
 
 def _average(sample: Callable, count: int, loop: bool) -> mi.Color3f:
@@ -252,13 +278,16 @@ def specular_unbiased(env, lights: Sequence, n: mi.Vector3f, v: mi.Vector3f, alp
 def diffuse_unbiased(env, lights: Sequence, n: mi.Vector3f, albedo, pairs: Callable,
                      active: mi.Bool | bool = True, splits: int = 1,
                      heuristic: str = "power", visible: Callable | None = None,
-                     loop: bool = False, light_samples: int | None = None) -> mi.Color3f:
+                     loop: bool = False, light_samples: int | None = None,
+                     control=None) -> mi.Color3f:
     """The radiance of a Lambertian surface (albedo ρ) with viewer-facing normal ``n``;
     ``visible`` as in :class:`Conductor`, ``loop`` and ``light_samples`` as in
-    :func:`estimate`."""
+    :func:`estimate`; ``control``: None, or ``(value, integral)`` callables of directions
+    and of normals (a :class:`~.control.ShControl`'s, scaled like the environment)."""
     bsdf = Lambert(n, mi.Bool(active), visible)
+    pair = None if control is None else (control[0], control[1](n))
     result = estimate(_lookup_of(env), bsdf, lights, pairs, splits, heuristic, loop,
-                      light_samples)
+                      light_samples, pair)
     return dr.select(bsdf.active, mi.Color3f(albedo) * result, 0)
 
 
