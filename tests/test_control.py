@@ -85,14 +85,20 @@ def test_control_variate_removes_what_it_models(monkeypatch):
     assert np.abs(z).max() < 5, np.abs(z).max()
 
 
-def test_constant_environment_is_exact():
-    """A furnace: L − L̃ = 0, so every pixel of the sphere is ρ·L at 1 spp (float32)."""
+@pytest.mark.parametrize("scale", [1.0, 2.5])
+def test_constant_environment_is_exact(scale):
+    """A furnace: L − L̃ = 0, so every pixel of the sphere is ρ·s·L at 1 spp (float32), with
+    the scene's environment scale s applied to the model as to every lookup (were it applied
+    to one of the model's two terms only, the pixels would be off by (s − 1)·ρ·L)."""
     env = LatLongMap(np.full((16, 32, 3), 0.8, np.float32))
-    image = np.asarray(render(_sphere_under(env), spp=1, seed=3))
+    scene = _sphere_under(env)
+    scene.environment_scale = scale
+    image = np.asarray(render(scene, spp=1, seed=3))
     sphere = np.any(image != image[0, 0], axis=-1)
     assert sphere.sum() > 50
-    np.testing.assert_allclose(image[sphere], np.broadcast_to(np.array([0.7, 0.6, 0.5]) * 0.8,
-                                                              image[sphere].shape), rtol=1e-5)
+    expected = np.array([0.7, 0.6, 0.5]) * 0.8 * scale
+    np.testing.assert_allclose(image[sphere], np.broadcast_to(expected, image[sphere].shape),
+                               rtol=1e-5)
 
 
 def test_refuses_a_non_environment():
