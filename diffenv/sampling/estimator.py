@@ -21,6 +21,9 @@ Models: ``rough_mirror`` is Mitsuba's ``roughconductor`` (GGX, ``material="none"
 sampled by cosine-weighted directions about the viewer-facing normal (Mitsuba's
 ``twosided``).
 
+Diffuse surfaces subtract a control variate whose hemispherical integral is known (a horizon
+step plus order-2 harmonics of the sky, :mod:`.control`; ``control`` of :func:`estimate`).
+
 Gradients: sampled directions, pdfs and MIS weights are detached; the environment values and
 f·cos (a function of n and v) carry gradients, so ∂/∂texels and ∂/∂n of the estimate are
 unbiased (f·cos vanishes at the horizon: moving n adds no boundary term).
