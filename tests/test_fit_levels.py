@@ -327,6 +327,9 @@ def test12_init_from_targets():
         {"shape": "rectangle", "material": "diffuse", "bump": {"pattern": "bumps"}}]})
     with pytest.raises(ValueError, match="target 0 is lit by no light"):
         fit(quad, [target], params=["objects.0.bump"], init="targets")
+    with pytest.raises(ValueError, match="backproject\\(\\): parameter 'objects.0.bump' is "
+                                         "a height map"):
+        backproject(quad, "objects.0.bump", views)
     quad.objects[0].bump = NormalMap(np.full((4, 4, 3), 0.5, np.float32))
     with pytest.raises(ValueError, match="init 'targets'.*normal map"):
         fit(quad, [target], params=["objects.0.bump"], init="targets")

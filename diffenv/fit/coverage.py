@@ -219,13 +219,21 @@ def probe(scene, name: str, views) -> Probes:
 def backproject(scene, name: str, views, spp: int = COVERAGE_SPP,
                 filter: str = BACKPROJECTION_FILTER) -> np.ndarray:
     """The back-projected targets (module docstring) for the environment ``name`` of
-    ``scene``, shaped like its data; texels no view sees get the mean of the targets. Both
-    passes use the same ``spp`` samples (seed 0), so the ratio weighs each texel's pixels
-    consistently at any spp; :func:`diffenv.fit.fit` samples them as its iterations do.
-    ``filter`` is the lookup of the differentiated render ("nearest" or "linear": the map's
-    own J)."""
+    ``scene``, shaped like its data; texels that no sample reaches take their reached
+    neighbours' average (:data:`HOLE_SWEEPS`), and those farther from every sample the mean
+    of the targets. Both passes use the same ``spp`` samples (seed 0), so the ratio weighs
+    each texel's pixels consistently at any spp; :func:`diffenv.fit.fit` samples them as its
+    iterations do. ``filter`` is the lookup of the differentiated render ("nearest" or
+    "linear": the map's own J).
+
+    Raises:
+        ValueError: ``name`` is not an environment map, or an unknown filter.
+    """
     filter = _sampling.check_filter("backproject()", filter)
-    obj, _ = resolve_parameter(scene, name)
+    obj, kind = resolve_parameter(scene, name)
+    if kind != "environment":
+        raise ValueError(f"backproject(): parameter {name!r} is a {kind} map; only an "
+                         f"environment is back-projected")
     looked_up = copy.copy(obj)       # the caller's map is not touched
     looked_up.filter = filter
     ones, weighted = _weighted_gradients(scene.replace(environment=looked_up), name, views, (

@@ -204,12 +204,7 @@ def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: 
                         f"{type(bsdf).__name__}")
     # BSDF densities in the weights, scaled by n_bsdf / n_light (the common 1/n_light drops)
     bsdf_scale = splits / light_samples
-    if control is not None:
-        control_value, control_integral = control
-        environment = lookup
-
-        def lookup(d, use):        # the MIS integrand's L − L̃ where the environment reaches
-            return environment(d, use) - dr.select(use, control_value(d), 0)
+    control_value, control_integral = (None, None) if control is None else control
 
     def counted(pdf_bsdf: mi.Float) -> mi.Float:
         return pdf_bsdf if light_samples == splits else pdf_bsdf * bsdf_scale
@@ -219,11 +214,13 @@ def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: 
         d, weight, pdf, valid = bsdf.sample(*pairs(BSDF_PAIR, split))
         w = mis_weight(counted(pdf), [light.pdf(d, valid) for light in lights], heuristic)
         use = valid & (w > 0)
-        value = lookup(d, use) * dr.select(use, weight * w, 0)
+        mis = dr.select(use, weight * w, 0)
+        value = lookup(d, use) * mis
         if control is not None:
-            # L̃ where the environment does not reach: the BSDF technique's alone (no MIS)
+            # L̃ where the environment reaches (MIS, as L), and where it does not: there the
+            # BSDF technique's alone
             hidden = ~valid & (weight != 0)
-            value -= control_value(d) * dr.select(hidden, weight, 0)
+            value -= control_value(d) * (mis + dr.select(hidden, weight, 0))
         return value
 
     def light_sample(split) -> mi.Color3f:
@@ -236,7 +233,10 @@ def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: 
                                                 if other is not light]
             use = (pdf > 0) & (fcos > 0)
             w = mis_weight(pdf, others, heuristic) / dr.select(use, pdf, 1)
-            total += lookup(d, use) * dr.select(use, fcos * w, 0)
+            radiance = lookup(d, use)
+            if control is not None:            # the MIS integrand is L − L̃
+                radiance = radiance - control_value(d)
+            total += radiance * dr.select(use, fcos * w, 0)
         return total
 
     if light_samples == splits:
