@@ -364,6 +364,26 @@ def test_environment_sampler_edge_cases(big_sun):
 
 
 @pytest.mark.parametrize("kind", ["cube", "latlong"])
+def test_samplers_read_only_inside_their_tables(big_sun, kind, capfd):
+    """Sampling and evaluating both samplers, the grid's first cell included (its
+    predecessor's index, −1, wraps to 2³² − 1 if a gather is not masked), under Dr.Jit's
+    debug mode, which reports every out-of-bounds gather on stderr."""
+    env = _small_cube(big_sun) if kind == "cube" else procedural.bake(LatLongMap, (12, 24, 3),
+                                                                      big_sun)
+    previous = dr.flag(dr.JitFlag.Debug)
+    dr.set_flag(dr.JitFlag.Debug, True)
+    try:
+        for sampler in (EnvironmentSampler(env, sun_fraction=0.3), BrightSampler(env)):
+            first = sampler.cells.direction(mi.UInt32(0), mi.UInt32(0), mi.Float(0.5),
+                                            mi.Float(0.5))[0]
+            d, pdf = sampler.sample(*_uniform_pairs(1 << 12, 11))
+            dr.eval(sampler.pdf(first), sampler.pdf(d), pdf)
+    finally:
+        dr.set_flag(dr.JitFlag.Debug, previous)
+    assert "out-of-bounds" not in capfd.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["cube", "latlong"])
 def test_pdfs_of_degenerate_directions_are_zero_and_read_in_bounds(big_sun, kind):
     """NaN, infinite and zero directions (a background lane's normal gives them) on active
     and inactive lanes: every pdf is 0 or finite, and no index leaves its table (a float to
@@ -509,21 +529,72 @@ def test_bright_pdf_integrates_to_one_and_matches_its_samples(big_sun, kind):
     assert np.median(angle) < 12.0 and np.mean(angle < 30.0) > 0.9
 
 
+def _bilinear_quadrants(corners):
+    """Mass of each quadrant (x, y < or ≥ ½) of the bilinear density with corner values
+    (v00, v10, v01, v11) of mean 1: ∫∫ over [0, ½]² of (1 − x)(1 − y) is 9/64, of x(1 − y)
+    3/64, of xy 1/64. Returns [..., qy, qx]."""
+    v00, v10, v01, v11 = corners
+    q00 = 9 * v00 + 3 * v10 + 3 * v01 + v11
+    q10 = 3 * v00 + 9 * v10 + v01 + 3 * v11
+    q01 = 3 * v00 + v10 + 9 * v01 + 3 * v11
+    q11 = v00 + 3 * v10 + 3 * v01 + 9 * v11
+    return np.stack([np.stack([q00, q10], -1), np.stack([q01, q11], -1)], -2) / 64
+
+
 def test_bright_samples_follow_their_pmf_chi2(big_sun):
-    """Cube grid: each cell's 2 × 2 sub-cells in (s, t) hold pmf/4 of the samples each (the
-    density is uniform in (s, t) within a cell)."""
+    """Cube grid: each cell's 2 × 2 sub-cells in (s, t) hold the cell's pmf times the
+    quadrants' shares of its bilinear density (fu, fv are affine in s, t within a cell)."""
     env = _small_cube(big_sun)
     k = 2
+    n = k * 8                                     # cells per face side
     bright = BrightSampler(env, subdivision=k)
     count = 1 << 20
     d, _ = bright.sample(*_uniform_pairs(count, 9))
-    bins = 2 * k * 8
+    bins = 2 * n
     observed = np.bincount(_cube_bins(d, bins), minlength=6 * bins ** 2)
-    table = np.array(bright._table, dtype=np.float64).reshape(6, k * 8, k * 8)
-    expected = np.repeat(np.repeat(table, 2, axis=1), 2, axis=2).ravel() / 4
+    row, col = np.array(bright._row), np.array(bright._col)
+    pmf = np.array(bright._pmf, dtype=np.float64)
+    corners = np.array(bright._corners, dtype=np.float64).reshape(-1, 4).T
+    assert np.ptp(corners, axis=0).max() > 1          # some cells are far from uniform
+    expected = np.zeros((6, bins, bins))
+    face, within = row // n, row % n
+    shares = pmf[:, None, None] * _bilinear_quadrants(corners)
+    for qy in range(2):
+        for qx in range(2):
+            expected[face, 2 * within + qy, 2 * col + qx] = shares[:, qy, qx]
+    expected = expected.ravel()
     assert expected.sum() == pytest.approx(1.0, abs=1e-5)
     assert observed[expected == 0].sum() == 0
     assert chi2_test(observed, count * expected) > ALPHA
+
+
+@pytest.mark.parametrize("kind", ["cube", "latlong"])
+def test_bright_density_follows_the_bilinear_rim(kind):
+    """Within a cell the density is ∝ the bilinear lookup's luminance: across a sun's soft
+    rim (one texel of 10⁴ among texels of 1) L/p of the samples is nearly constant, where a
+    density uniform in each cell (the corners set to 1) lets it vary with the rim."""
+    if kind == "cube":
+        data = np.ones((6, 8, 8, 3), np.float32)
+        data[4, 3, 4] = 1e4
+        env = CubeMap(data)
+    else:
+        data = np.ones((16, 32, 3), np.float32)
+        data[6, 11] = 1e4                           # away from the poles
+        env = LatLongMap(data)
+    bright = BrightSampler(env, subdivision=4)
+    d, pdf = bright.sample(*_uniform_pairs(1 << 15, 5))
+    luminance = np.array(env.lookup(d), dtype=np.float64).mean(axis=0)
+    ratio = luminance / np.array(pdf, dtype=np.float64)
+    spread = ratio.std() / ratio.mean()
+    bright._corners = dr.full(mi.Float, 1.0, 4 * bright.count)
+    d, pdf = bright.sample(*_uniform_pairs(1 << 15, 5))
+    uniform = np.array(env.lookup(d), dtype=np.float64).mean(axis=0) / np.array(pdf)
+    # bilinear: what is left is the solid-angle Jacobian across a cell (≤ 3 % on these
+    # coarse grids), the floor of the corners (1/64 of their mean) and, on the lat-long map,
+    # the curvature of θ against cos θ across a cell: well below 10 %; uniform in the cell,
+    # L/p follows the rim's bilinear falloff (a spread of order 1)
+    assert spread < 0.1
+    assert uniform.std() / uniform.mean() > 5 * spread
 
 
 def test_bright_set_edge_cases(big_sun):

@@ -11,10 +11,19 @@ so the distribution is a short table:
   padded with ones to a power of two, searched by a fixed number of halvings (the size
   enters the kernel only through that power, so a map whose sun changes size between two
   renders rarely compiles a new kernel);
-* the sample's remainder inside its pmf interval is the cell's first coordinate, the
-  second uniform number the other (both continuous, so stratified points stay stratified);
-* the pmf of every cell of the grid (zero outside the bright set) for :meth:`pdf`, which is
-  read only where a direction lies inside a cap around the bright set (a bound computed when
+* within the cell, a density ∝ the bilinear interpolant of the map's luminance at the cell's
+  four corners (``mi.warp.square_to_bilinear``, in the cell's fractions (fu, fv)): with
+  bilinear filtering and even k a cell lies in one bilinear patch of the lookup, so the
+  sampled density follows the radiance across a sun's soft rim, where a density uniform in
+  the cell would make L/p vary by the rim's whole contrast. (On a lat-long map fv is linear
+  in cos θ, the lookup in θ: equal up to the cell's curvature.) Each corner is kept at
+  least :data:`CORNER_FLOOR` × the corners' mean, so a lookup that is not bilinear in the
+  cell (a cube face's edge, a map resampled onto the world-frame grid) never meets a
+  vanishing density where it is bright; ``"nearest"`` maps are sampled uniformly in the cell;
+* the remainders of the two uniform numbers inside their pmf intervals are the square's two
+  coordinates (continuous maps, so stratified points stay stratified);
+* for :meth:`pdf`, the slot of every cell of the grid in the bright set (0: none), read only
+  where a direction lies inside a cap around the bright set (a bound computed when
   building: a sun fills a small cap, so most lanes skip the read).
 
 Densities, decisions and pdfs are detached; radiance comes from ``env.lookup`` (which carries
@@ -45,6 +54,9 @@ LEVEL_ITERATIONS = 4
 #: this many cells in all (a 6×64² cube gets k = 8, a 256×512 lat-long map k = 4).
 MAX_SUBDIVISION = 8
 MAX_CELLS = 1 << 21
+#: Smallest corner value of a cell's bilinear density, as a fraction of its corners' mean
+#: (bounds L/p at 1/CORNER_FLOOR of the cell's own ratio wherever the lookup is not bilinear).
+CORNER_FLOOR = 1.0 / 64
 #: Largest float32 below 1.
 _BELOW_ONE = 1.0 - 2.0 ** -24
 
@@ -108,9 +120,9 @@ class BrightSampler:
             centres = self.cells.centres()
             radiance = env.lookup(self._world(centres), assume_unit=True)
             luminance = dr.maximum(sum(w * c for w, c in zip(LUMINANCE, radiance)), 0)
-            self._build(luminance, centres)
+            self._build(env, luminance, centres)
 
-    def _build(self, luminance: mi.Float, centres: mi.Vector3f) -> None:
+    def _build(self, env: EnvironmentMap, luminance: mi.Float, centres: mi.Vector3f) -> None:
         weight = luminance * self.cells.solid_angles
         dr.eval(luminance, weight)       # one lookup kernel for all the reductions below
         total = dr.sum(mi.Float64(weight))
@@ -138,10 +150,34 @@ class BrightSampler:
         self._col = chosen - self._row * self.cells.cols
         self._cdf = GuidedCdf(mi.Float(cdf))
         self._rows(cdf)
-        self._table = dr.zeros(mi.Float, self.cells.rows * self.cells.cols)
-        dr.scatter(self._table, self._pmf, chosen)
+        self._slot = dr.zeros(mi.UInt32, self.cells.rows * self.cells.cols)
+        dr.scatter(self._slot, dr.arange(mi.UInt32, 1, self.count + 1), chosen)
+        self._corners = self._corner_densities(env)
         self._cap(dr.gather(mi.Vector3f, centres, chosen), chosen_weight)
-        dr.eval(self._pmf, self._row, self._col, self._table)
+        dr.eval(self._pmf, self._row, self._col, self._slot, self._corners)
+
+    def _corner_densities(self, env: EnvironmentMap) -> mi.Float:
+        """The bright cells' bilinear densities on the unit square: corner values
+        (v00, v10, v01, v11) of mean 1, interleaved (cell i at 4i … 4i + 3: one packet
+        gather reads them; module docstring; all 1 for a ``"nearest"`` map)."""
+        if env.filter != "linear":
+            return dr.full(mi.Float, 1.0, 4 * self.count)
+        values = []
+        for fu, fv in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
+            d, _ = self.cells.direction(self._row, self._col, mi.Float(fu), mi.Float(fv))
+            radiance = env.lookup(self._world(d), assume_unit=True)
+            values.append(dr.maximum(sum(w * c for w, c in zip(LUMINANCE, radiance)), 0))
+        mean = 0.25 * (values[0] + values[1] + values[2] + values[3])
+        values = [dr.maximum(v, CORNER_FLOOR * mean) for v in values]
+        mean = 0.25 * (values[0] + values[1] + values[2] + values[3])
+        # a bright cell whose corners are all black (a lookup far from bilinear): uniform
+        normalised = [dr.select(mean > 0, v / dr.select(mean > 0, mean, 1), 1) for v in values]
+        interleaved = dr.empty(mi.Float, 4 * self.count)
+        dr.scatter(interleaved, mi.Vector4f(*normalised), dr.arange(mi.UInt32, self.count))
+        return interleaved
+
+    def _corners_of(self, index: mi.UInt32, active: mi.Bool | bool = True) -> mi.Vector4f:
+        return dr.gather(mi.Vector4f, self._corners, index, active)
 
     def _rows(self, cdf: mi.Float64) -> None:
         """The grid rows that hold bright cells, and the pmf range of each (two-level
@@ -194,9 +230,12 @@ class BrightSampler:
         upper = dr.gather(mi.Float, self._cdf.cdf, index)
         pmf = dr.gather(mi.Float, self._pmf, index)
         fu = dr.clip((target - (upper - pmf)) / pmf, 0, 1)
+        c = self._corners_of(index)
+        point, within = mi.warp.square_to_bilinear(c.x, c.y, c.z, c.w, mi.Point2f(fu, fv))
         d, density = self.cells.direction(dr.gather(mi.UInt32, self._row, index),
-                                          dr.gather(mi.UInt32, self._col, index), fu, fv)
-        return self._world(d), dr.select(mi.Bool(active), pmf * density, 0)
+                                          dr.gather(mi.UInt32, self._col, index),
+                                          dr.clip(point.x, 0, 1), dr.clip(point.y, 0, 1))
+        return self._world(d), dr.select(mi.Bool(active), pmf * within * density, 0)
 
     def pdf(self, d: mi.Vector3f, active: mi.Bool | bool = True) -> mi.Float:
         """The solid-angle pdf of :meth:`sample` at unit world directions ``d`` (detached)."""
@@ -206,11 +245,17 @@ class BrightSampler:
         active = mi.Bool(active)
         if self._cos_cap is not None:
             active &= dr.dot(d, self._axis) >= self._cos_cap
-        cell, density = self.cells.locate(d)
-        return dr.gather(mi.Float, self._table, cell, active) * density
+        cell, density, fu, fv = self.cells.locate(d)
+        slot = dr.gather(mi.UInt32, self._slot, cell, active)
+        active &= slot > 0
+        index = slot - 1
+        c = self._corners_of(index, active)
+        within = mi.warp.square_to_bilinear_pdf(c.x, c.y, c.z, c.w, mi.Point2f(fu, fv))
+        return dr.select(active, dr.gather(mi.Float, self._pmf, index, active) * within
+                         * density, 0)
 
     def _world(self, d: mi.Vector3f) -> mi.Vector3f:
         return d if self._to_world is None else apply_rotation(self._to_world, d)
 
 
-__all__ = ["BRIGHT_THRESHOLD", "MAX_SUBDIVISION", "MAX_CELLS", "BrightSampler"]
+__all__ = ["BRIGHT_THRESHOLD", "MAX_SUBDIVISION", "MAX_CELLS", "CORNER_FLOOR", "BrightSampler"]

@@ -76,7 +76,8 @@ class _Cells:
 
     Subclasses set ``rows``, ``cols`` and ``solid_angles`` and implement ``direction(row,
     col, fu, fv) -> (d, density)`` (the point at fractions (fu, fv) of the cell, and
-    pdf_ω / pmf there) and ``locate(d) -> (cell, density)``.
+    pdf_ω / pmf there) and ``locate(d) -> (cell, density, fu, fv)`` (the cell holding unit
+    direction ``d``, the density there, and the fractions of the cell at which it lies).
     """
 
     def centres(self) -> mi.Vector3f:
@@ -116,8 +117,10 @@ class _CubeCells(_Cells):
 
     def locate(self, d: mi.Vector3f):
         face, s, t = cube_face_uv(d)
-        col, row = _cell_index(s * self.n, self.n), _cell_index(t * self.n, self.n)
-        return (face * self.n + row) * self.n + col, self._density(s, t)
+        x, y = s * self.n, t * self.n
+        col, row = _cell_index(x, self.n), _cell_index(y, self.n)
+        return ((face * self.n + row) * self.n + col, self._density(s, t),
+                _fraction(x - mi.Float(col)), _fraction(y - mi.Float(row)))
 
 
 class _LatLongCells(_Cells):
@@ -156,7 +159,8 @@ class _LatLongCells(_Cells):
         return d, dr.gather(mi.Float, self._inv_omega, row)
 
     def locate(self, d: mi.Vector3f):
-        col = _cell_index(azimuth_u(d) * self.cols, self.cols)
+        x = azimuth_u(d) * self.cols
+        col = _cell_index(x, self.cols)
         last = self.height - 1
         y = dr.safe_acos(d.y) * (dr.inv_pi * last)
         texel_row = _floor_in_range(y + 0.5, self.height)
@@ -164,7 +168,10 @@ class _LatLongCells(_Cells):
         span = dr.minimum(texel_row + 0.5, last) - top
         part = _cell_index((y - top) / span * self.k, self.k)
         row = mi.UInt32(texel_row) * self.k + part
-        return row * self.cols + col, dr.gather(mi.Float, self._inv_omega, row)
+        # fv as direction() spends it: linear in cos θ across the cell's z range
+        fv = (dr.gather(mi.Float, self._z_top, row) - d.y) / dr.gather(mi.Float, self._dz, row)
+        return (row * self.cols + col, dr.gather(mi.Float, self._inv_omega, row),
+                _fraction(x - mi.Float(col)), _fraction(fv))
 
 
 def _floor_in_range(x: mi.Float, count: int) -> mi.Float:
@@ -175,6 +182,11 @@ def _floor_in_range(x: mi.Float, count: int) -> mi.Float:
     LLVM picks, so a clip could leave it, and its conversion to an integer is undefined (in
     LLVM and in PTX): an index read out of bounds, in some kernels only."""
     return dr.minimum(dr.select(x > 0, dr.floor(x), 0), count - 1)
+
+
+def _fraction(f: mi.Float) -> mi.Float:
+    """A position within a cell clamped into [0, 1] (rounding puts it a little outside)."""
+    return dr.clip(f, 0, 1)
 
 
 def _cell_index(x: mi.Float, count: int) -> mi.UInt32:
@@ -310,7 +322,9 @@ class EnvironmentSampler:
         row = dr.binary_search(0, last_row, lambda r: dr.gather(
             mi.Float64, cdf, mi.UInt32(r) * cols + (cols - 1)) <= target)
         row_start = row * cols
-        before_row = dr.select(row > 0, dr.gather(mi.Float64, cdf, row_start - 1), 0)
+        # masked gathers (0 where masked): a select around an unmasked one would still read
+        # index −1, which wraps to 2³² − 1, out of bounds (a crash in some kernels)
+        before_row = dr.gather(mi.Float64, cdf, row_start - 1, row > 0)
         row_total = dr.gather(mi.Float64, cdf, row_start + (cols - 1)) - before_row
         fv = (target - before_row) / row_total
 
@@ -318,7 +332,7 @@ class EnvironmentSampler:
         col = dr.binary_search(0, cols - 1, lambda k: dr.gather(
             mi.Float64, cdf, row_start + k) <= target_col)
         index = row_start + col
-        before = dr.select(index > 0, dr.gather(mi.Float64, cdf, index - 1), 0)
+        before = dr.gather(mi.Float64, cdf, index - 1, index > 0)
         weight = dr.gather(mi.Float64, cdf, index) - before
         fu = (target_col - before) / weight
 
@@ -338,11 +352,11 @@ class EnvironmentSampler:
         d = dr.select(active, d, mi.Vector3f(0, 0, 1))
         if self._to_local is not None:
             d = apply_rotation(self._to_local, d)
-        cell, density = self.cells.locate(d)
+        cell, density, _, _ = self.cells.locate(d)
         pmf = mi.Float64(0)
         for block, sun in ((0, True), (self.count, False)):
             index = cell + block
-            before = dr.select(index > 0, dr.gather(mi.Float64, self._cdf, index - 1), 0)
+            before = dr.gather(mi.Float64, self._cdf, index - 1, index > 0)
             weight = dr.gather(mi.Float64, self._cdf, index) - before
             probability, total = self._block_stats(mi.Bool(sun))
             pmf += dr.select(total > 0, probability * weight / total, 0)
