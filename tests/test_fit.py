@@ -345,3 +345,68 @@ def test13_fit_changes_only_the_fitted_map(np_rng):
     np.testing.assert_array_equal(np.array(environment.data),
                                   np.array(result.params["environment"]))
     assert not np.allclose(np.array(environment.data), np.array(before)), "the map did not move"
+
+
+# ------------------------------------------------------------------------------------------
+#  The light techniques of a fitted environment (diffenv.fit.light_tables)
+# ------------------------------------------------------------------------------------------
+
+GLOSSY = {"camera": {"origin": [0, 0, 4], "fov": 40, "width": 24, "height": 24},
+          "objects": [{"shape": "sphere", "material": "rough_mirror", "alpha": 0.2}]}
+
+
+def glossy_scene(truth):
+    scene = scene_from_dict(GLOSSY)
+    scene.environment = LatLongMap(truth)
+    return scene
+
+
+def glossy_truth():
+    """An 8×16 sky whose one bright texel is a bright set (the estimator samples it)."""
+    sky = np.full((8, 16, 3), 0.5, np.float32)
+    sky[2, 5] = 400.0
+    return sky
+
+
+def test12_fitted_environments_renew_their_light_tables_every_refresh(monkeypatch, tmp_path):
+    """The bright set is built from a snapshot of the fitted map every REFRESH iterations
+    (not on every iteration), and a resume from the middle of a window renders with the
+    snapshot the uninterrupted fit held: the same fit."""
+    import diffenv.fit.light_tables as light_tables
+    from diffenv.sampling import bright as bright_module
+    from diffenv.sampling.cache import clear_sampler_cache
+    monkeypatch.setattr(light_tables, "REFRESH", 5)
+    built = []
+    original = bright_module.BrightSampler.__init__
+
+    def counting(self, env, *args, **kwargs):
+        built.append(dr.grad_enabled(env.data))
+        original(self, env, *args, **kwargs)
+    monkeypatch.setattr(bright_module.BrightSampler, "__init__", counting)
+    truth = glossy_truth()
+    target = [Target(np.array(render(glossy_scene(truth), spp=64, seed=9)), camera=0)]
+    built.clear()
+    clear_sampler_cache()
+    # from a perturbed truth: the map has a bright set from the start, which every step moves
+    start = truth * np.random.default_rng(4).uniform(0.5, 1.5, truth.shape).astype(np.float32)
+    settings = dict(iterations=12, lr=0.05, init="scene", spp=2, levels=1, log_interval=4)
+    straight = fit(glossy_scene(start), target, **settings)
+    # the set-up's coverage probes render the grad-enabled map (built == True); then the
+    # iterations build at 0, 5 and 10, each from a detached snapshot
+    first = built.index(False)
+    assert all(built[:first]) and built[first:] == [False, False, False], built
+
+    def stop_at_seven(progress):
+        if progress.iteration == 7:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        fit(glossy_scene(start), target, output_dir=tmp_path, callback=stop_at_seven,
+            checkpoint_interval=1, **settings)
+    clear_sampler_cache()
+    resumed = fit(glossy_scene(start), target, output_dir=tmp_path, resume=True, **settings)
+    a, b = np.array(straight.params["environment"]), np.array(resumed.params["environment"])
+    # as in test03 (atomic scatter order across threads changes the last bits); a snapshot
+    # taken at the resume instead (iteration 7) changes the samples: differences of order
+    # the Adam step (lr 0.05 in log)
+    assert np.allclose(a, b, rtol=1e-5, atol=0), f"max difference {np.abs(a - b).max()}"
+    assert np.allclose(straight.losses, resumed.losses, rtol=1e-5, atol=0)

@@ -46,9 +46,11 @@ import mitsuba as mi
 import numpy as np
 
 from .._signals import deferred_interrupt
+from ..render.sampled import light_tables_from
 from .checkpoint import CHECKPOINT_NAME, fingerprint, load_checkpoint
 from .coverage import backproject, texel_coverage
 from .history import History
+from .light_tables import LightTables
 from .loss import GRADIENT_LIMIT, LOSSES, data_loss, decorrelated, guard_gradient
 from .outputs import write_outputs
 from .photometric import photometric_heights
@@ -249,6 +251,7 @@ class _Run:
     nonfinite: Any = field(default_factory=lambda: mi.UInt32(0))
     bar: Any = None
     finished: bool = False
+    tables: LightTables = field(default_factory=LightTables)   # the light techniques' map
 
     @classmethod
     def start(cls, scene, params, views, optimisation, reporting, bounds,
@@ -279,6 +282,7 @@ class _Run:
             run.history.restore(checkpoint.history, checkpoint.iteration)
             run.completed = run.resumed_from = checkpoint.iteration
             run.nonfinite_before = checkpoint.nonfinite
+            run.tables.restore(checkpoint.arrays, held.environment)
         if reporting.progress:
             from tqdm.auto import tqdm
             run.bar = tqdm(total=optimisation.iterations, initial=run.completed, desc="fit",
@@ -315,7 +319,9 @@ class _Run:
             p.name: rendered_value(stage, p, f, thetas[p.name])
             for p, f in zip(stage.params, self.params)})
         chosen = views_of_iteration(len(self.views), o.views_per_iteration, o.seed, iteration)
-        data = data_loss(scene, self.views, chosen, o, iteration)
+        fitted = any(p.kind == "environment" for p in stage.params)
+        with light_tables_from(self.tables.source(scene, fitted, iteration, level)):
+            data = data_loss(scene, self.views, chosen, o, iteration)
         regular = smoothness_loss(stage.params, thetas)
         total = data + regular
         dr.backward(total)
@@ -353,7 +359,8 @@ class _Run:
     def _save(self) -> None:
         self.history.flush(self.completed)
         self.stage.optimiser.save(self.checkpoint_path, self.completed, self.history.host,
-                                  self.fingerprint, self.nonfinite_total(), self.stage.level)
+                                  self.fingerprint, self.nonfinite_total(), self.stage.level,
+                                  self.tables.arrays())
 
     def finish(self) -> FitResult:
         """Write the fitted maps into the scene, save and write outputs; the result."""

@@ -10,9 +10,11 @@ a checkpoint never holds a half-updated state.
 level (:mod:`diffenv.fit.pyramid`) the state belongs to, the number of non-finite gradient
 entries replaced so far, the fit's fingerprint (JSON), the histories and, per parameter i,
 ``p<i>_theta`` (at that level's shape), Adam's moments ``p<i>_m``, ``p<i>_v`` and step count
-``p<i>_t``. A resume is refused when the fingerprint (every setting that changes the fit's
-numbers: parameters, initial values, targets, loss, sampling, schedule, levels, coverage
-floor and prior, betas, bounds) differs, naming what changed.
+``p<i>_t``; with a fitted environment, the snapshot its light techniques are built from
+(``light_tables``, :mod:`diffenv.fit.light_tables`). A resume is refused when the
+fingerprint (every setting that changes the fit's numbers: parameters, initial values,
+targets, loss, sampling, schedule, levels, coverage floor and prior, betas, bounds)
+differs, naming what changed.
 """
 
 from __future__ import annotations
@@ -139,11 +141,13 @@ class Optimiser:
         return extra[0], extra[1], extra[2]
 
     def save(self, path: Path, completed: int, history: dict, fingerprint: dict,
-             nonfinite: int, level: int = 0) -> None:
-        """Write ``checkpoint.npz`` (module docstring) atomically."""
+             nonfinite: int, level: int = 0, extra: dict | None = None) -> None:
+        """Write ``checkpoint.npz`` (module docstring) atomically; ``extra``: more named
+        arrays (the light tables' snapshot, :mod:`diffenv.fit.light_tables`)."""
         arrays = {"version": np.array(CHECKPOINT_VERSION), "iteration": np.array(completed),
                   "level": np.array(level), "nonfinite": np.array(nonfinite),
-                  "fingerprint": np.array(json.dumps(fingerprint, sort_keys=True))}
+                  "fingerprint": np.array(json.dumps(fingerprint, sort_keys=True)),
+                  **(extra or {})}
         for key in KEYS:
             arrays[f"history_{key}"] = np.asarray(history[key][:completed], dtype=np.float64)
         for index, param in enumerate(self.params):

@@ -13,16 +13,25 @@ the map direction the bright set is sampled in, so only BSDF sampling is used (s
 unbiased). Every lookup goes through :meth:`.shade.Surface.environment` (scale, proxy).
 Bump-mapped objects keep only the directions Mitsuba's ``bumpmap`` and a closed convex
 surface let through (:func:`_visibility`, docs/conventions.md §7).
+
+The light techniques (the bright set's tables, the diffuse control variate) are built from
+the scene's environment, or, inside :func:`light_tables_from`, from another map of the same
+directions: any density whose samples and pdfs agree, and any control variate whose integral
+is its own, leave the estimate unbiased, so a fit that changes the environment on every
+iteration can rebuild them only now and then (:mod:`diffenv.fit`).
 """
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from functools import partial
 
 import drjit as dr
 import mitsuba as mi
 
+from ..maps.base import EnvironmentMap
 from ..sampling import qmc
 from ..sampling.cache import bright_sampler, environment_radiance, sh_control
 from ..sampling.control import ShControl
@@ -33,7 +42,7 @@ from ..scene_parts import CLOSED_CONVEX_SHAPES
 from .conditional import symbolic_code_allowed
 from .shade import (Group, Surface, shade_diffuse_phong, shade_glass, shade_mirror)
 
-__all__ = ["SampledLighting", "prepare_sampled_lighting", "splits_for",
+__all__ = ["SampledLighting", "prepare_sampled_lighting", "light_tables_from", "splits_for",
            "shade_rough_mirror_unbiased", "shade_environment_diffuse_unbiased", "SHADERS",
            "DEFAULT_SPLITS", "CONDUCTOR_SPLITS", "CONDUCTOR_LIGHT_SAMPLES"]
 
@@ -78,19 +87,44 @@ def splits_for(lighting: SampledLighting, group: Group, conductor: bool) -> tupl
     return CONDUCTOR_SPLITS[narrow], CONDUCTOR_LIGHT_SAMPLES[narrow]
 
 
+#: The map the light techniques are built from inside :func:`light_tables_from` (None: the
+#: rendered scene's environment).
+_TABLE_SOURCE: ContextVar = ContextVar("diffenv_light_table_source", default=None)
+
+
+@contextmanager
+def light_tables_from(environment: EnvironmentMap | None):
+    """Build the light techniques of every unbiased render inside the block from
+    ``environment`` (an EnvironmentMap, used detached; None: each scene's own), not from the
+    rendered scene's environment (module docstring: still unbiased, whatever the map).
+
+    The radiance itself, and its gradients, always come from the rendered scene.
+    """
+    if environment is not None and not isinstance(environment, EnvironmentMap):
+        raise TypeError(f"light_tables_from(): environment must be an EnvironmentMap or None, "
+                        f"got {type(environment).__name__}")
+    token = _TABLE_SOURCE.set(environment)
+    try:
+        yield
+    finally:
+        _TABLE_SOURCE.reset(token)
+
+
 def prepare_sampled_lighting(scene: Scene, splits: int | None = DEFAULT_SPLITS
                              ) -> SampledLighting | None:
-    """The light techniques of the scene's environment (None if no material needs them)."""
+    """The light techniques of the scene's environment (None if no material needs them;
+    built from :func:`light_tables_from`'s map inside one)."""
     needs = any(o.material.kind == "rough_mirror" or lit_by_environment(o.material)
                 for o in scene.objects)
     if scene.environment is None or not needs:
         return None
     lights, control = (), None
     if scene.environment_proxy is None:
-        bright = bright_sampler(scene.environment)
+        source = _TABLE_SOURCE.get() or scene.environment
+        bright = bright_sampler(source)
         lights = (bright,) if bright.count else ()
         if any(lit_by_environment(o.material) for o in scene.objects):
-            control = sh_control(scene.environment, bright.cutoff)
+            control = sh_control(source, bright.cutoff)
     return SampledLighting(environment_radiance(scene.environment), lights, splits, control)
 
 
