@@ -67,12 +67,13 @@ LIGHT = Light("point", position=(1.5, 1.0, 1.5), intensity=(6.0, 6.0, 6.0))
 #: The configurations compared (``--configs``): name -> fit() keyword arguments.
 CONFIGS = {
     "defaults": {},
-    "former": dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None),
+    "former": dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
+                   average=None),
     "photometric": dict(init="targets"),
 }
 CONFIG_NAMES = {"defaults": "defaults (coarse-to-fine, warmup_cosine, coverage floor and "
-                            "prior)",
-                "former": "former defaults (one level, constant lr, plain Adam)",
+                            "prior, iterate average)",
+                "former": "former defaults (one level, constant lr, plain Adam, last iterate)",
                 "photometric": "defaults from the photometric-stereo start (init targets)"}
 SOURCES = ("mitsuba bumpmap", "mitsuba displaced", "diffenv")
 

@@ -151,9 +151,10 @@ SKY_CONFIGS = {
     "defaults, L2, TV 0.03": dict(loss="l2", smoothness=("tv", 0.03)),
     "L1, TV 0.03, one level, constant lr, plain Adam": dict(
         loss="l1", smoothness=("tv", 0.03), levels=1, schedule="constant", coverage_floor=None,
-        coverage_prior=None),
+        coverage_prior=None, average=None),
     "L2, one level, constant lr, plain Adam (the former defaults)": dict(
-        loss="l2", levels=1, schedule="constant", coverage_floor=None, coverage_prior=None),
+        loss="l2", levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
+        average=None),
     # Glossy runs: a sun in the map makes every glossy view cost several times more (the
     # estimator samples it), so these render 3 of the 12 views per iteration.
     "defaults, L1, 3 views per iteration": dict(loss="l1", views_per_iteration=3),
@@ -661,15 +662,17 @@ PEER_READING = (
 #: The peer study's diffenv runs: name -> (fit() keyword arguments, share of the iterations).
 PEER_RUNS = {
     "diffenv.fit, prb's settings (one level, constant lr, plain Adam)": (
-        dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None), 1.0),
+        dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
+             average=None), 1.0),
     "diffenv.fit, prb's settings, shared samples": (
         dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
-             decorrelate=False), 1.0),
-    "diffenv.fit defaults (coarse-to-fine, warmup_cosine, coverage floor and prior)": ({}, 1.0),
+             average=None, decorrelate=False), 1.0),
+    "diffenv.fit defaults (coarse-to-fine, warmup_cosine, coverage floor and prior, iterate "
+    "average)": ({}, 1.0),
     # The shortest set-up: the back-projection (two spp-1 passes) and no coverage probes.
     "diffenv.fit, prb's settings, init targets": (
         dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
-             init="targets"), 1.0),
+             average=None, init="targets"), 1.0),
     "diffenv.fit defaults, init targets (back-projection timed)": (dict(init="targets"), 1.0),
     "diffenv.fit defaults, init targets, 1/10 of the iterations": (dict(init="targets"), 0.1),
     "diffenv.fit defaults without the coverage prior": (dict(coverage_prior=None), 1.0),

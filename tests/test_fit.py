@@ -410,3 +410,29 @@ def test12_fitted_environments_renew_their_light_tables_every_refresh(monkeypatc
     # the Adam step (lr 0.05 in log)
     assert np.allclose(a, b, rtol=1e-5, atol=0), f"max difference {np.abs(a - b).max()}"
     assert np.allclose(straight.losses, resumed.losses, rtol=1e-5, atol=0)
+
+
+def test13_the_fit_reports_the_moving_average_of_its_iterates(np_rng):
+    """Within one level the iterates do not depend on the average (it never feeds back), so
+    the reported maps of ``average=β`` are the recurrence ā ← β_u ā + (1 − β_u) θ_u,
+    β_u = min(β, (1 + u)/(10 + u)), over the iterates a fit without it reports (in θ: log
+    radiance)."""
+    truth = cube_truth(np_rng)
+    target = [Target(mirror_target(truth), camera=0)]
+    settings = dict(iterations=30, lr=0.05, init=0.5, spp=2, levels=1, log_interval=10)
+
+    def reported(average):
+        rows = []
+        fit(mirror_scene(truth), target, average=average, **settings,
+            callback=lambda p: rows.append(np.log(np.array(p.params["environment"]))))
+        return rows
+    iterates, averaged = reported(None), reported(0.9)
+    expected = iterates[0].copy()                 # the start (iteration 0)
+    for u, theta in enumerate(iterates[1:]):
+        beta = min(0.9, (1 + u) / (10 + u))
+        expected = beta * expected + (1 - beta) * theta
+        # float32 recurrences in two orders: ~1e-6 relative; one Adam step is 0.05 in θ
+        assert np.allclose(averaged[u + 1], expected, rtol=0, atol=1e-5), u
+    assert np.abs(iterates[-1] - averaged[-1]).max() > 1e-3     # the average is not the iterate
+    with pytest.raises(ValueError, match="average must be"):
+        fit(mirror_scene(truth), target, average=1.0, iterations=1)

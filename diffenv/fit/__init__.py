@@ -66,12 +66,17 @@ from .targets import Target, View, build_views, views_of_iteration
 __all__ = ["fit", "Target", "FitResult", "Progress", "resolve_parameter", "texel_coverage",
            "decorrelated", "guard_gradient", "resample", "LOSSES", "SMOOTHNESS",
            "PARAMETERIZATIONS", "SCHEDULES", "DEFAULT_SCHEDULE", "DEFAULT_COVERAGE_FLOOR",
-           "DEFAULT_COVERAGE_PRIOR",
+           "DEFAULT_COVERAGE_PRIOR", "DEFAULT_AVERAGE",
            "CHECKPOINT_NAME", "GRADIENT_LIMIT"]
 
 OWNER = "fit()"
 #: Default ``coverage_floor`` of :func:`fit` (:func:`diffenv.fit.coverage.step_scales`).
 DEFAULT_COVERAGE_FLOOR = 0.1
+#: Default ``average`` of :func:`fit`: the decay of the moving average of the iterates
+#: that a fit reports (:class:`~.checkpoint.Optimiser`; a window of ~33 iterations once
+#: warmed up). Without it the 256² height fit's normal error rose by half at the start of
+#: its finest level, where Adam's first full-rate steps meet noisy texel gradients.
+DEFAULT_AVERAGE = 0.97
 #: Default ``coverage_prior`` of :func:`fit` (:mod:`diffenv.fit.prior`).
 DEFAULT_COVERAGE_PRIOR = DEFAULT_RATE
 
@@ -141,6 +146,7 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         init="scene", parameterization="auto", smoothness=None, schedule=DEFAULT_SCHEDULE,
         levels="auto", coverage_floor: float | None = DEFAULT_COVERAGE_FLOOR,
         coverage_prior: float | None = DEFAULT_COVERAGE_PRIOR,
+        average: float | None = DEFAULT_AVERAGE,
         radiance_range: tuple = (1e-6, 1e12), height_bound: float = 1e3,
         beta_1: float = 0.9, beta_2: float = 0.999, output_dir=None,
         checkpoint_interval: int | None = 100, log_interval: int = 10, resume: bool = False,
@@ -177,6 +183,10 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         coverage_prior (float | None): in [0, 1]; after each step, weakly seen texels, and
             texels finer than their pixels' footprints, move towards their seen neighbours
             (:mod:`diffenv.fit.prior`); None or 0: off (off without ``jitter`` too).
+        average (float | None): β in [0, 1) of the moving average of the iterates that the
+            fit reports (callbacks, the result, outputs, each level's start), carried across
+            levels (:class:`~.checkpoint.Optimiser`); the losses are the renders' at the
+            iterates. None or 0: the last iterate.
         radiance_range (tuple), height_bound (float): environment texels stay within
             (min, max), heights within ±height_bound.
         beta_1, beta_2 (float): Adam's moment decay rates.
@@ -204,7 +214,7 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
     started = time.perf_counter()      # the set-up (init "targets", coverage) is fit time
     optimisation = Optimisation.checked(OWNER, iterations, loss, spp, seed, views_per_iteration,
                                         schedule, beta_1, beta_2, jitter, decorrelate,
-                                        levels, coverage_floor, coverage_prior)
+                                        levels, coverage_floor, coverage_prior, average)
     reporting = Reporting.checked(OWNER, output_dir, checkpoint_interval, log_interval, resume,
                                   progress, callback, comparison)
     bounds = Bounds.checked(OWNER, radiance_range, height_bound)

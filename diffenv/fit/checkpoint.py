@@ -10,7 +10,8 @@ a checkpoint never holds a half-updated state.
 level (:mod:`diffenv.fit.pyramid`) the state belongs to, the number of non-finite gradient
 entries replaced so far, the fit's fingerprint (JSON), the histories and, per parameter i,
 ``p<i>_theta`` (at that level's shape), Adam's moments ``p<i>_m``, ``p<i>_v`` and step count
-``p<i>_t``; with a fitted environment, the snapshot its light techniques are built from
+``p<i>_t``, the average of its iterates ``p<i>_average`` (with ``average``) and the count
+of averaged steps; with a fitted environment, the snapshot its light techniques are built from
 (``light_tables``, :mod:`diffenv.fit.light_tables`). A resume is refused when the
 fingerprint (every setting that changes the fit's numbers: parameters, initial values,
 targets, loss, sampling, schedule, levels, coverage floor and prior, betas, bounds)
@@ -40,7 +41,7 @@ __all__ = ["CHECKPOINT_NAME", "CHECKPOINT_VERSION", "Checkpoint", "Optimiser", "
 
 CHECKPOINT_NAME = "checkpoint.npz"
 #: Version of the checkpoint layout (bumped when it changes; old checkpoints are refused).
-CHECKPOINT_VERSION = 2
+CHECKPOINT_VERSION = 3
 
 
 def fingerprint(params: list[Parameter], views: list[View], optimisation: Optimisation,
@@ -60,7 +61,7 @@ def fingerprint(params: list[Parameter], views: list[View], optimisation: Optimi
         "schedule": o.schedule if isinstance(o.schedule, str) else "callable",
         "iterations": o.iterations if o.schedule != "constant" or plan.count > 1 else None,
         "levels": plan.describe(), "coverage_floor": o.coverage_floor,
-        "coverage_prior": o.coverage_prior,
+        "coverage_prior": o.coverage_prior, "average": o.average,
         "betas": [o.beta_1, o.beta_2],
         "radiance_range": [bounds.radiance_min, bounds.radiance_max], "jitter": o.jitter,
         "decorrelate": o.decorrelate, "height_bound": bounds.height_bound,
@@ -80,16 +81,30 @@ class Checkpoint:
 
 class Optimiser:
     """Adam over the θ of ``params``, started from their initial values or from ``start``
-    (θ by name, e.g. the upsampled θ of a coarser level)."""
+    (θ by name, e.g. the upsampled θ of a coarser level), and a moving average of its
+    iterates.
+
+    ``average`` (β in [0, 1), or None: none) keeps ā ← β_u·ā + (1 − β_u)·θ after every step,
+    β_u = min(β, (1 + u)/(10 + u)) at the fit's u-th step (the iterate averaging of Polyak &
+    Juditsky 1992, "Acceleration of stochastic approximation by averaging", in the
+    exponential form and with the warm-up of TensorFlow's ``tf.train.ExponentialMovingAverage``
+    ``num_updates``: early iterates are not held back by the start). A stochastic gradient
+    leaves θ walking around its optimum with an amplitude ∝ lr; ā averages that walk away.
+    ``updates`` continues the count of a previous level (whose ā, upsampled, is ``start``).
+    """
 
     def __init__(self, params: list[Parameter], beta_1: float, beta_2: float,
-                 start: dict | None = None):
+                 start: dict | None = None, average: float | None = None, updates: int = 0):
         self.params = params
         self._adam = dr.opt.Adam(lr=params[0].lr, beta_1=beta_1, beta_2=beta_2)
         self._factor = dr.opaque(mi.Float, 1.0)
+        self.average, self.updates = average, updates
+        self._average = {}
         for p in params:
             value = p.initial if start is None else start[p.name]
             self._adam[p.name] = mi.TensorXf(value)
+            if average is not None:
+                self._average[p.name] = mi.TensorXf(value)
 
     def set_learning_rate(self, factor: float) -> float:
         """Set every parameter's lr to its own times ``factor``; returns the first one's."""
@@ -100,6 +115,13 @@ class Optimiser:
     def thetas(self) -> dict:
         """The current θ of every parameter (grad-enabled: gradients flow into the step)."""
         return {p.name: self._adam[p.name] for p in self.params}
+
+    def averaged(self) -> dict:
+        """The θ the fit reports: the average of the iterates (the iterate itself without
+        ``average``), detached."""
+        if self.average is None:
+            return {name: dr.detach(theta) for name, theta in self.thetas().items()}
+        return dict(self._average)
 
     def step(self, scales: dict | None = None, diffusion: dict | None = None) -> None:
         """One Adam step and the projection of every θ onto its box, evaluated; atomic.
@@ -124,11 +146,24 @@ class Optimiser:
                 if prior is not None:
                     theta = prior.apply(dr.detach(theta), self._factor, p.lr)
                 self._adam[p.name] = p.project(theta)
+            averages = self._averaged_step()
             dr.eval()
         except BaseException:
             self._adam.state.clear()
             self._adam.state.update(saved)
             raise
+        self._average.update(averages)
+        self.updates += 1
+
+    def _averaged_step(self) -> dict:
+        """The averages after the step just taken (class docstring); {} without."""
+        if self.average is None:
+            return {}
+        u = self.updates
+        # opaque: a literal would compile new kernels on every step
+        beta = dr.opaque(mi.Float, min(self.average, (1 + u) / (10 + u)))
+        return {name: dr.detach(a + (1 - beta) * (dr.detach(self._adam[name]) - a))
+                for name, a in self._average.items()}
 
     def _moments(self, name: str):
         """(t, m, v) of one parameter; the layout of Dr.Jit 1.5's ``Adam._reset``."""
@@ -156,6 +191,10 @@ class Optimiser:
             arrays[f"p{index}_m"] = np.asarray(m.numpy(), np.float32)
             arrays[f"p{index}_v"] = np.asarray(v.numpy(), np.float32)
             arrays[f"p{index}_t"] = np.array(int(np.asarray(t.numpy()).ravel()[0]))
+            if self.average is not None:
+                arrays[f"p{index}_average"] = np.asarray(self._average[param.name].numpy(),
+                                                         np.float32)
+        arrays["average_updates"] = np.array(self.updates)
         with atomic_write(path, "wb") as stream:
             np.savez(stream, **arrays)
 
@@ -171,6 +210,10 @@ class Optimiser:
             step = dr.uint32_array_t(mi.Float)(int(stored[f"p{index}_t"]))
             self._adam.state[param.name] = (value, promoted, lr,
                                             (step, m_array, v_array, None))
+            if self.average is not None:
+                self._average[param.name] = mi.TensorXf(
+                    stored[f"p{index}_average"].reshape(param.shape))
+        self.updates = int(checkpoint.arrays["average_updates"])
 
 
 def load_checkpoint(owner: str, path: Path, fingerprint: dict, iterations: int) -> Checkpoint:

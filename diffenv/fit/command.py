@@ -31,8 +31,8 @@ import numpy as np
 
 from .. import _checks
 from ..commands.common import CliError, check_size_overrides, load_scene_file
-from . import (CHECKPOINT_NAME, DEFAULT_COVERAGE_FLOOR, DEFAULT_COVERAGE_PRIOR,
-               DEFAULT_SCHEDULE, LOSSES,
+from . import (CHECKPOINT_NAME, DEFAULT_AVERAGE, DEFAULT_COVERAGE_FLOOR,
+               DEFAULT_COVERAGE_PRIOR, DEFAULT_SCHEDULE, LOSSES,
                PARAMETERIZATIONS, SCHEDULES, SMOOTHNESS, Target, fit)
 
 __all__ = ["HELP", "configure", "run"]
@@ -81,6 +81,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="pull barely covered texels, and texels finer than the pixels' "
                              "footprints, towards their neighbours at this rate in [0, 1] "
                              "(diffenv.fit.prior; 0 or none: off)")
+    parser.add_argument("--average", default=str(DEFAULT_AVERAGE),
+                        help="report the moving average of the iterates with this decay in "
+                             "[0, 1) (fit(average=); 0 or none: the last iterate)")
     parser.add_argument("--checkpoint-every", type=int, default=100,
                         help="iterations between checkpoints")
     parser.add_argument("--log-every", type=int, default=10,
@@ -129,7 +132,8 @@ def _parse_levels(text: str):
 
 
 def _parse_floor(text: str, flag: str = "--coverage-floor"):
-    """``--coverage-floor`` (or ``--coverage-prior``): a number in [0, 1] or "none"."""
+    """``--coverage-floor`` (or ``--coverage-prior``, ``--average``): a number or "none"
+    (the range is fit()'s to check)."""
     if text.lower() == "none":
         return None
     try:
@@ -219,6 +223,7 @@ def run(args) -> int:
                      levels=_parse_levels(args.levels),
                      coverage_floor=_parse_floor(args.coverage_floor),
                      coverage_prior=_parse_floor(args.coverage_prior, "--coverage-prior"),
+                     average=_parse_floor(args.average, "--average"),
                      output_dir=args.output, checkpoint_interval=args.checkpoint_every,
                      log_interval=args.log_every, resume=args.resume,
                      progress=not args.no_progress, decorrelate=not args.shared_samples)

@@ -3,7 +3,7 @@
 :class:`Optimisation` holds what determines the fit's numbers (the loss, sampling, seeds, the
 learning-rate schedule (:mod:`diffenv.fit.schedule`), the resolution levels
 (:mod:`diffenv.fit.pyramid`), the coverage floor (:mod:`diffenv.fit.coverage`) and prior
-(:mod:`diffenv.fit.prior`), Adam's betas); it is part of the checkpoint fingerprint, so a resume with other values is refused.
+(:mod:`diffenv.fit.prior`), Adam's betas, the iterates' average); it is part of the checkpoint fingerprint, so a resume with other values is refused.
 :class:`Reporting` holds what is written and shown (output folder, checkpoint and logging
 intervals, progress bar, callback, comparison image); it may change between an interrupted
 fit and its resume.
@@ -39,11 +39,16 @@ class Optimisation:
     levels: Any                    # "auto", a count or iteration fractions (pyramid.LevelPlan)
     coverage_floor: float | None   # None: no coverage scaling (coverage.step_scales)
     coverage_prior: float | None = None   # diffusion rate of the prior (prior.py); None: off
+    average: float | None = None   # β of the iterates' moving average (checkpoint.Optimiser)
 
     @classmethod
     def checked(cls, owner: str, iterations, loss, spp, seed, views_per_iteration, schedule,
                 beta_1, beta_2, jitter, decorrelate, levels="auto",
-                coverage_floor=None, coverage_prior=None) -> "Optimisation":
+                coverage_floor=None, coverage_prior=None, average=None) -> "Optimisation":
+        if average is not None:
+            average = _checks.real(owner, "average", average, minimum=0, maximum=1,
+                                   open_max=True)
+            average = average if average > 0 else None
         if coverage_prior is not None:
             coverage_prior = _checks.real(owner, "coverage_prior", coverage_prior, minimum=0,
                                           maximum=1)
@@ -64,7 +69,7 @@ class Optimisation:
                    _checks.real(owner, "beta_1", beta_1, minimum=0, maximum=1, open_max=True),
                    _checks.real(owner, "beta_2", beta_2, minimum=0, maximum=1, open_max=True),
                    bool(jitter), bool(decorrelate and jitter), levels, coverage_floor,
-                   coverage_prior)
+                   coverage_prior, average)
 
 
 @dataclass(frozen=True)

@@ -103,18 +103,19 @@ def build_stage(level: int, full: list[Parameter], plan: LevelPlan, held, views,
     params = _level_parameters(full, plan, level)
     scales, unseen, diffusion = _coverage(held, params, views, optimisation.coverage_floor,
                                           optimisation.coverage_prior)
-    start = None
+    start, updates = None, 0
     if previous is not None:
-        thetas = previous.optimiser.thetas()
+        thetas, updates = previous.optimiser.averaged(), previous.optimiser.updates
         start = {}
         for old, p in zip(previous.params, params):
-            value = _upsampled(old, dr.detach(thetas[old.name]), p.shape)
+            value = _upsampled(old, thetas[old.name], p.shape)
             value = value + _detail(p.initial, _upsampled(old, old.initial, p.shape))
             value = np.clip(value, p.low, p.high)
             if unseen[p.name] is not None:
                 value = np.where(_broadcast(unseen[p.name], p.shape), p.initial, value)
             start[p.name] = value.astype(np.float32)
-    optimiser = Optimiser(params, optimisation.beta_1, optimisation.beta_2, start)
+    optimiser = Optimiser(params, optimisation.beta_1, optimisation.beta_2, start,
+                          optimisation.average, updates)
     detail = {}
     for p, f in zip(params, full):
         delta = 0 if p.shape == f.shape else _detail(f.initial,
@@ -155,12 +156,13 @@ def _upsampled(param: Parameter, theta, shape: tuple) -> np.ndarray:
 
 
 def full_resolution(stage: Stage, full: list[Parameter]) -> dict:
-    """The map tensor of every parameter at its full resolution (detached): the stage's θ,
+    """The map tensor of every parameter at its full resolution (detached): the stage's θ
+    (the average of its iterates, :class:`~.checkpoint.Optimiser`),
     resampled when the stage is a coarser level, plus the start's detail that level cannot
     hold (what the next level starts from, and what a fit stopped now returns)."""
-    thetas, values = stage.optimiser.thetas(), {}
+    thetas, values = stage.optimiser.averaged(), {}
     for p, f in zip(stage.params, full):
-        theta = dr.detach(thetas[p.name])
+        theta = thetas[p.name]
         if p.shape != f.shape:
             theta = _full_theta(stage, p, f, theta)
         values[p.name] = dr.detach(f.value(theta))
