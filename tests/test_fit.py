@@ -436,3 +436,23 @@ def test13_the_fit_reports_the_moving_average_of_its_iterates(np_rng):
     assert np.abs(iterates[-1] - averaged[-1]).max() > 1e-3     # the average is not the iterate
     with pytest.raises(ValueError, match="average must be"):
         fit(mirror_scene(truth), target, average=1.0, iterations=1)
+
+
+def test14_the_average_is_evaluated_with_each_step(np_rng):
+    """Reading the reported map costs the same kernel after 5 steps as after 25: the average
+    is evaluated with every step (a lazy one would chain each step's update onto the last,
+    and the read would replay them all)."""
+    truth = cube_truth(np_rng)
+    target = [Target(mirror_target(truth), camera=0)]
+    operations = {}
+
+    def read(progress):
+        if progress.iteration in (5, 25):
+            dr.kernel_history()                          # clears what came before
+            np.array(progress.params["environment"])
+            operations[progress.iteration] = sum(k.get("operation_count", 0)
+                                                 for k in dr.kernel_history())
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        fit(mirror_scene(truth), target, iterations=25, lr=0.05, init=0.5, spp=1, levels=1,
+            callback=read)
+    assert operations[5] > 0 and operations[25] == operations[5], operations

@@ -147,6 +147,9 @@ class Optimiser:
                     theta = prior.apply(dr.detach(theta), self._factor, p.lr)
                 self._adam[p.name] = p.project(theta)
             averages = self._averaged_step()
+            # scheduled, so evaluated with the step: a lazy average would chain every step's
+            # expression onto the last (a graph, and a kernel, that grows with the fit)
+            dr.schedule(list(averages.values()))
             dr.eval()
         except BaseException:
             self._adam.state.clear()
