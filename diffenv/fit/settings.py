@@ -3,7 +3,8 @@
 :class:`Optimisation` holds what determines the fit's numbers (the loss, sampling, seeds, the
 learning-rate schedule (:mod:`diffenv.fit.schedule`), the resolution levels
 (:mod:`diffenv.fit.pyramid`), the coverage floor (:mod:`diffenv.fit.coverage`) and prior
-(:mod:`diffenv.fit.prior`), Adam's betas, the iterates' average); it is part of the checkpoint fingerprint, so a resume with other values is refused.
+(:mod:`diffenv.fit.prior`), Adam's betas, the iterates' average); it is part of the
+checkpoint fingerprint, so a resume with other values is refused.
 :class:`Reporting` holds what is written and shown (output folder, checkpoint and logging
 intervals, progress bar, callback, comparison image); it may change between an interrupted
 fit and its resume.
