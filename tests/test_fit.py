@@ -410,6 +410,11 @@ def test12_fitted_environments_renew_their_light_tables_every_refresh(monkeypatc
     # the Adam step (lr 0.05 in log)
     assert np.allclose(a, b, rtol=1e-5, atol=0), f"max difference {np.abs(a - b).max()}"
     assert np.allclose(straight.losses, resumed.losses, rtol=1e-5, atol=0)
+    from diffenv.render.sampled import light_tables_from
+    with pytest.raises(TypeError, match="environment must be an EnvironmentMap or None, got "
+                                        "ndarray"):
+        with light_tables_from(truth):
+            pass
 
 
 def test13_the_fit_reports_the_moving_average_of_its_iterates(np_rng):

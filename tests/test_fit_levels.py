@@ -336,9 +336,10 @@ def test12_init_from_targets():
 
 
 def test13_command_line_levels_and_floor(tmp_path, capsys):
-    """`diffenv fit --levels 1,1 --coverage-floor none` runs two levels without coverage
-    scaling (the fingerprint in metadata.json records both); a bad --levels or
-    --coverage-floor is refused naming the flag, with status 2."""
+    """`diffenv fit --levels 1,1 --coverage-floor none --average 0.5` runs two levels without
+    coverage scaling, averaging its iterates (the fingerprint in metadata.json records all
+    three); a bad --levels, --coverage-floor or --average is refused naming the flag, with
+    status 2."""
     from pathlib import Path
 
     from diffenv.cli import main
@@ -349,11 +350,13 @@ def test13_command_line_levels_and_floor(tmp_path, capsys):
     common = ["fit", scene, "--targets", str(target), "--width", "16", "--height", "16",
               "--iterations", "4", "--no-progress"]
     out = tmp_path / "fit"
-    status = main(common + ["--levels", "1,1", "--coverage-floor", "none", "-o", str(out)])
+    status = main(common + ["--levels", "1,1", "--coverage-floor", "none", "--average", "0.5",
+                            "-o", str(out)])
     assert status == 0, capsys.readouterr().err
     record = json.loads((out / "metadata.json").read_text())["diffenv_fit"]
     assert record["levels"]["ends"] == [2, 4] and record["coverage_floor"] is None, record
-    for flag, value in (("--levels", "two"), ("--coverage-floor", "high")):
+    assert record["average"] == 0.5, record
+    for flag, value in (("--levels", "two"), ("--coverage-floor", "high"), ("--average", "x")):
         status = main(common + [flag, value, "-o", str(tmp_path / flag)])
         err = capsys.readouterr().err
         assert status == 2 and f"diffenv fit: {flag} must be" in err, err
