@@ -1,7 +1,8 @@
 """Both estimators against Mitsuba's path tracer at its best: error, time, slopes, speed-ups.
 
     python -m experiments.estimators [--size 128] [--reference-spp 32768] [--seeds 3]
-        [--repeats 5] [--scenes ...] [--sun-radiances 0] [--without-seed-sky] [--no-startup]
+        [--repeats 5] [--scenes ...] [--sun-radiances 0] [--without-seed-sky]
+        [--no-startup | --startup-only]
         [--threads N] [--clock wall|process] [--name STEM] [-o DIR]
 
 Scenes: the glossy seed spheres (GGX α = 0.05, 0.2, 0.5, 6×64² cube) and the sky-lit orange
@@ -26,7 +27,7 @@ that the resampling's blur stays below the reference's noise.
   diffenv's times are re-measured right after each Mitsuba curve and paired with it (the
   shared machine's load drifts over a run); the table's time is their median.
   Slope: least squares of log relMSE on log spp over diffenv's 1–256 spp.
-* Start-up (``--no-startup`` skips it): the first render (16 spp) in a fresh process with an
+* Start-up (``--no-startup`` skips it, ``--startup-only`` runs it alone): the first render (16 spp) in a fresh process with an
   empty kernel cache, preprocessing (sampler build or prefilter), tracing and compilation
   included; and the preprocessing alone, warm, for a new map of the same size.
 
@@ -305,7 +306,8 @@ def _x(value: float) -> str:
 
 
 def markdown(cases: list, starts: list, args) -> str:
-    lines = [f"Image {args.size}², reference {args.reference_spp} spp (Mitsuba `independent`, "
+    lines = [] if not cases else [
+             f"Image {args.size}², reference {args.reference_spp} spp (Mitsuba `independent`, "
              f"two halves; *ref. noise* its relMSE, contained in every error). Times: warm "
              f"medians of {args.repeats} calls (image on the host), {args.clock_phrase} "
              f"for both renderers. Errors: mean relMSE of "
@@ -358,6 +360,9 @@ def main(argv=None) -> int:
     parser.add_argument("--without-seed-sky", action="store_true",
                         help="only the --sun-radiances variants, not the seed sky itself")
     parser.add_argument("--no-startup", action="store_true")
+    parser.add_argument("--startup-only", action="store_true",
+                        help="only the start-up step (first call in a fresh process, and the "
+                             "preprocessing of a new map)")
     add_clock_options(parser)
     parser.add_argument("--name", default="estimators", help="results file stem")
     parser.add_argument("-o", "--out", default=str(RESULTS))
@@ -369,8 +374,11 @@ def main(argv=None) -> int:
         ("sky, no sun" if s == 0 else f"sky + sun {s:g}", s) for s in args.sun_radiances]
     if not environments:
         parser.error("--without-seed-sky needs at least one --sun-radiances value")
-    cases = [run_case(name, label, sun, args) for label, sun in environments
-             for name in args.scenes]
+    if args.startup_only and args.no_startup:
+        parser.error("--startup-only and --no-startup exclude each other")
+    cases = [] if args.startup_only else [run_case(name, label, sun, args)
+                                          for label, sun in environments
+                                          for name in args.scenes]
     starts = [] if args.no_startup else startup(args)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     text = ("# The unbiased and the prefiltered estimator against Mitsuba\n\n"

@@ -162,19 +162,23 @@ class BrightSampler:
         gather reads them; module docstring; all 1 for a ``"nearest"`` map)."""
         if env.filter != "linear":
             return dr.full(mi.Float, 1.0, 4 * self.count)
-        values = []
-        for fu, fv in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
-            d, _ = self.cells.direction(self._row, self._col, mi.Float(fu), mi.Float(fv))
-            radiance = env.lookup(self._world(d), assume_unit=True)
-            values.append(dr.maximum(sum(w * c for w, c in zip(LUMINANCE, radiance)), 0))
-        mean = 0.25 * (values[0] + values[1] + values[2] + values[3])
-        values = [dr.maximum(v, CORNER_FLOOR * mean) for v in values]
-        mean = 0.25 * (values[0] + values[1] + values[2] + values[3])
+        # One lookup over all 4·count corners (lane 4i + k: corner (k & 1, k >> 1) of bright
+        # cell i), not four: the lookup's code is compiled once, and start-up is mostly
+        # compilation.
+        lane = dr.arange(mi.UInt32, 4 * self.count)
+        cell, corner = lane >> 2, lane & 3
+        d, _ = self.cells.direction(dr.gather(mi.UInt32, self._row, cell),
+                                    dr.gather(mi.UInt32, self._col, cell),
+                                    mi.Float(corner & 1), mi.Float(corner >> 1))
+        radiance = env.lookup(self._world(d), assume_unit=True)
+        luminance = dr.maximum(sum(w * c for w, c in zip(LUMINANCE, radiance)), 0)
+        values = dr.gather(mi.Vector4f, luminance, dr.arange(mi.UInt32, self.count))
+        mean = 0.25 * (values.x + values.y + values.z + values.w)
+        values = dr.maximum(values, CORNER_FLOOR * mean)
+        mean = 0.25 * (values.x + values.y + values.z + values.w)
         # a bright cell whose corners are all black (a lookup far from bilinear): uniform
-        normalised = [dr.select(mean > 0, v / dr.select(mean > 0, mean, 1), 1) for v in values]
-        interleaved = dr.empty(mi.Float, 4 * self.count)
-        dr.scatter(interleaved, mi.Vector4f(*normalised), dr.arange(mi.UInt32, self.count))
-        return interleaved
+        normalised = dr.select(mean > 0, values / dr.select(mean > 0, mean, 1), 1)
+        return dr.ravel(normalised)
 
     def _corners_of(self, index: mi.UInt32, active: mi.Bool | bool = True) -> mi.Vector4f:
         return dr.gather(mi.Vector4f, self._corners, index, active)
