@@ -139,7 +139,8 @@ def _parse_floor(text: str, flag: str = "--coverage-floor"):
     try:
         return float(text)
     except ValueError:
-        raise CliError(f"{OWNER}: {flag} must be a number in [0, 1] or none, got "
+        allowed = "in [0, 1)" if flag == "--average" else "in [0, 1]"
+        raise CliError(f"{OWNER}: {flag} must be a number {allowed} or none, got "
                        f"{text!r}") from None
 
 
