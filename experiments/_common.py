@@ -187,6 +187,13 @@ def write_text(path, text: str) -> None:
         stream.write(text)
 
 
+#: fit() settings of plain Adam, as Mitsuba's prb runs it: one level, a constant learning
+#: rate, no coverage scaling or prior, the last iterate reported (the studies' "former
+#: defaults" and "prb's settings").
+PLAIN_ADAM = dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
+                  average=None)
+
+
 def provenance(script: str, argv) -> str:
     """The first lines of a results file: the command that made it (shell-quoted: a
     configuration name with spaces is one argument) and the libraries used."""

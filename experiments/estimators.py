@@ -27,9 +27,10 @@ that the resampling's blur stays below the reference's noise.
   diffenv's times are re-measured right after each Mitsuba curve and paired with it (the
   shared machine's load drifts over a run); the table's time is their median.
   Slope: least squares of log relMSE on log spp over diffenv's 1–256 spp.
-* Start-up (``--no-startup`` skips it, ``--startup-only`` runs it alone): the first render (16 spp) in a fresh process with an
-  empty kernel cache, preprocessing (sampler build or prefilter), tracing and compilation
-  included; and the preprocessing alone, warm, for a new map of the same size.
+* Start-up (``--no-startup`` skips it, ``--startup-only`` runs it alone): the first render
+  (16 spp) in a fresh process with an empty kernel cache, preprocessing (sampler build or
+  prefilter), tracing and compilation included; and the preprocessing alone, warm, for a new
+  map of the same size.
 
 ``--threads 1 --clock process`` times both renderers single-threaded in this process's CPU
 time, which other programs on a shared machine do not inflate (the wall-clock default is

@@ -58,7 +58,7 @@ from diffenv.scene import Light
 from diffenv.scene_toml import scene_from_dict
 from diffenv.shading.bump import HeightMap
 
-from ._common import (RESULTS, ErrorTracker, best_drop, peak_rss_mib, provenance,
+from ._common import (PLAIN_ADAM, RESULTS, ErrorTracker, best_drop, peak_rss_mib, provenance,
                       reset_peak_rss, save_curves, write_text)
 
 LIGHT = Light("point", position=(1.5, 1.0, 1.5), intensity=(6.0, 6.0, 6.0))
@@ -67,8 +67,7 @@ LIGHT = Light("point", position=(1.5, 1.0, 1.5), intensity=(6.0, 6.0, 6.0))
 #: The configurations compared (``--configs``): name -> fit() keyword arguments.
 CONFIGS = {
     "defaults": {},
-    "former": dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
-                   average=None),
+    "former": PLAIN_ADAM,
     "photometric": dict(init="targets"),
 }
 CONFIG_NAMES = {"defaults": "defaults (coarse-to-fine, warmup_cosine, coverage floor and "

@@ -56,9 +56,9 @@ from diffenv.reference import reference
 from diffenv.render import render
 from diffenv.scene import Material
 
-from ._common import (RESULTS, ErrorTracker, best_drop, peak_rss_mib, provenance, psnr,
-                      reset_peak_rss, rim_mask, row_at, save_curves, save_plot, sphere_scene,
-                      write_text)
+from ._common import (PLAIN_ADAM, RESULTS, ErrorTracker, best_drop, peak_rss_mib,
+                      provenance, psnr, reset_peak_rss, rim_mask, row_at, save_curves,
+                      save_plot, sphere_scene, write_text)
 
 #: Default cube face N (the recovery study's files carry no suffix at this size).
 DEFAULT_RESOLUTION = 16
@@ -150,11 +150,9 @@ SKY_CONFIGS = {
     "defaults, L1": dict(loss="l1"),
     "defaults, L2, TV 0.03": dict(loss="l2", smoothness=("tv", 0.03)),
     "L1, TV 0.03, one level, constant lr, plain Adam": dict(
-        loss="l1", smoothness=("tv", 0.03), levels=1, schedule="constant", coverage_floor=None,
-        coverage_prior=None, average=None),
-    "L2, one level, constant lr, plain Adam (the former defaults)": dict(
-        loss="l2", levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
-        average=None),
+        PLAIN_ADAM, loss="l1", smoothness=("tv", 0.03)),
+    "L2, one level, constant lr, plain Adam (the former defaults)": dict(PLAIN_ADAM,
+                                                                          loss="l2"),
     # Glossy runs: a sun in the map makes every glossy view cost several times more (the
     # estimator samples it), so these render 3 of the 12 views per iteration.
     "defaults, L1, 3 views per iteration": dict(loss="l1", views_per_iteration=3),
@@ -661,18 +659,13 @@ PEER_READING = (
 
 #: The peer study's diffenv runs: name -> (fit() keyword arguments, share of the iterations).
 PEER_RUNS = {
-    "diffenv.fit, prb's settings (one level, constant lr, plain Adam)": (
-        dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
-             average=None), 1.0),
-    "diffenv.fit, prb's settings, shared samples": (
-        dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
-             average=None, decorrelate=False), 1.0),
+    "diffenv.fit, prb's settings (one level, constant lr, plain Adam)": (PLAIN_ADAM, 1.0),
+    "diffenv.fit, prb's settings, shared samples": (dict(PLAIN_ADAM, decorrelate=False),
+                                                      1.0),
     "diffenv.fit defaults (coarse-to-fine, warmup_cosine, coverage floor and prior, iterate "
     "average)": ({}, 1.0),
     # The shortest set-up: the back-projection (two spp-1 passes) and no coverage probes.
-    "diffenv.fit, prb's settings, init targets": (
-        dict(levels=1, schedule="constant", coverage_floor=None, coverage_prior=None,
-             average=None, init="targets"), 1.0),
+    "diffenv.fit, prb's settings, init targets": (dict(PLAIN_ADAM, init="targets"), 1.0),
     "diffenv.fit defaults, init targets (back-projection timed)": (dict(init="targets"), 1.0),
     "diffenv.fit defaults, init targets, 1/10 of the iterations": (dict(init="targets"), 0.1),
     "diffenv.fit defaults without the coverage prior": (dict(coverage_prior=None), 1.0),

@@ -131,15 +131,14 @@ def _parse_levels(text: str):
     return tuple(values)
 
 
-def _parse_floor(text: str, flag: str = "--coverage-floor"):
+def _parse_floor(text: str, flag: str = "--coverage-floor", allowed: str = "in [0, 1]"):
     """``--coverage-floor`` (or ``--coverage-prior``, ``--average``): a number or "none"
-    (the range is fit()'s to check)."""
+    (the range, named in the error as ``allowed``, is fit()'s to check)."""
     if text.lower() == "none":
         return None
     try:
         return float(text)
     except ValueError:
-        allowed = "in [0, 1)" if flag == "--average" else "in [0, 1]"
         raise CliError(f"{OWNER}: {flag} must be a number {allowed} or none, got "
                        f"{text!r}") from None
 
@@ -224,7 +223,7 @@ def run(args) -> int:
                      levels=_parse_levels(args.levels),
                      coverage_floor=_parse_floor(args.coverage_floor),
                      coverage_prior=_parse_floor(args.coverage_prior, "--coverage-prior"),
-                     average=_parse_floor(args.average, "--average"),
+                     average=_parse_floor(args.average, "--average", "in [0, 1)"),
                      output_dir=args.output, checkpoint_interval=args.checkpoint_every,
                      log_interval=args.log_every, resume=args.resume,
                      progress=not args.no_progress, decorrelate=not args.shared_samples)

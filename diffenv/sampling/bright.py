@@ -43,7 +43,8 @@ from ..maps.base import EnvironmentMap
 from ..maps.cube import CubeMap
 from ..maps.latlong import LatLongMap
 from .guided import GuidedCdf
-from .environment import CUBE_RESOLUTION, LUMINANCE, apply_rotation, grid_cells, map_rotation
+from .environment import (CUBE_RESOLUTION, apply_rotation, grid_cells, luminance,
+                          map_rotation)
 
 #: A cell is bright when its luminance exceeds this multiple of the mean radiance of the
 #: cells that are not (module docstring).
@@ -118,9 +119,8 @@ class BrightSampler:
         self._to_local = None if self._to_world is None else self._to_world.T
         with dr.suspend_grad():
             centres = self.cells.centres()
-            radiance = env.lookup(self._world(centres), assume_unit=True)
-            luminance = dr.maximum(sum(w * c for w, c in zip(LUMINANCE, radiance)), 0)
-            self._build(env, luminance, centres)
+            brightness = luminance(env.lookup(self._world(centres), assume_unit=True))
+            self._build(env, brightness, centres)
 
     def _build(self, env: EnvironmentMap, luminance: mi.Float, centres: mi.Vector3f) -> None:
         weight = luminance * self.cells.solid_angles
@@ -170,9 +170,8 @@ class BrightSampler:
         d, _ = self.cells.direction(dr.gather(mi.UInt32, self._row, cell),
                                     dr.gather(mi.UInt32, self._col, cell),
                                     mi.Float(corner & 1), mi.Float(corner >> 1))
-        radiance = env.lookup(self._world(d), assume_unit=True)
-        luminance = dr.maximum(sum(w * c for w, c in zip(LUMINANCE, radiance)), 0)
-        values = dr.gather(mi.Vector4f, luminance, dr.arange(mi.UInt32, self.count))
+        brightness = luminance(env.lookup(self._world(d), assume_unit=True))
+        values = dr.gather(mi.Vector4f, brightness, dr.arange(mi.UInt32, self.count))
         mean = 0.25 * (values.x + values.y + values.z + values.w)
         values = dr.maximum(values, CORNER_FLOOR * mean)
         mean = 0.25 * (values.x + values.y + values.z + values.w)

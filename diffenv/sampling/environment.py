@@ -194,6 +194,12 @@ def _cell_index(x: mi.Float, count: int) -> mi.UInt32:
     return mi.UInt32(_floor_in_range(x, count))
 
 
+def luminance(radiance: mi.Color3f) -> mi.Float:
+    """The Rec. 709 luminance of linear RGB radiance, clamped at 0 (what the samplers'
+    densities weigh)."""
+    return dr.maximum(sum(w * channel for w, channel in zip(LUMINANCE, radiance)), 0)
+
+
 def grid_cells(env: EnvironmentMap, k: int, cube_resolution: int) -> _Cells:
     """The cell grid of ``env``: its own texels cut k × k for a cube or lat-long map, else
     the cells of a cube of ``cube_resolution``² faces (k × k each) in the world frame."""
@@ -261,7 +267,7 @@ class EnvironmentSampler:
         self._to_local = None if self._to_world is None else self._to_world.T
         with dr.suspend_grad():
             radiance = env.lookup(self._world(self.cells.centres()), assume_unit=True)
-        self._build(dr.maximum(sum(w * channel for w, channel in zip(LUMINANCE, radiance)), 0))
+        self._build(luminance(radiance))
 
     def _build(self, radiance: mi.Float) -> None:
         """The two cumulative sums (sun block, then sky block) from the cells' luminance."""
@@ -376,6 +382,7 @@ def environment_sampler(env: EnvironmentMap, sun_fraction: float | None = SUN_FR
                   cube_resolution)
 
 
-__all__ = ["EnvironmentSampler", "environment_sampler", "grid_cells", "map_rotation", "LUMINANCE",
+__all__ = ["EnvironmentSampler", "environment_sampler", "grid_cells", "map_rotation", "luminance",
+           "LUMINANCE",
            "SUN_THRESHOLD", "SUN_FRACTION", "SUBDIVISION",
            "CUBE_RESOLUTION"]
