@@ -327,3 +327,30 @@ def test_cli_estimator_and_compared_estimators(tmp_path, sky):
     assert compared_estimators(scene, ["unbiased"]) == ("unbiased",)
     with pytest.raises(ValueError, match="estimators must be one of"):
         compared_estimators(scene, ["exact"])
+
+
+@pytest.mark.parametrize("kind", ["rough_mirror", "diffuse"])
+def test_light_tables_from_another_map_keep_the_expectation(sky, kind):
+    """Light techniques built from another map (what a fit renders with between two
+    snapshots, diffenv.fit.light_tables: the map up to each texel's change since) change the
+    samples, not the expectation: the bright set's samples and pdfs agree whatever its map,
+    and the control variate's integral is its own. Per-pixel Welch tests between independent
+    seeds, Šidák at 1e-3, as above. (Tables whose sun lies elsewhere are unbiased too, but
+    then BSDF samples alone find the true sun: a heavy tail that 2048 samples per pixel
+    need not show.)"""
+    from diffenv.render.sampled import light_tables_from
+    from diffenv.sampling import bright_sampler
+    material, _ = MATERIALS[kind]
+    scene = _scene(sky, material)
+    factors = np.random.default_rng(2).uniform(0.5, 1.5, (32, 64, 1)).astype(np.float32)
+    other = LatLongMap(np.asarray(sky.data) * factors)
+    ours, theirs = bright_sampler(sky), bright_sampler(other)
+    assert theirs.count > 0 and (theirs.count != ours.count or np.abs(
+        np.array(theirs._pmf) / np.array(ours._pmf) - 1).max() > 0.1)   # other tables
+    own = _ours(scene, spp=64)
+    with light_tables_from(other):
+        moved = diffenv_runs(lambda seed: render(scene, spp=64, seed=seed + 5000),
+                             32).astype(np.float64)
+    p_pixels, tests = _p_value(own, moved)
+    assert p_pixels > 1 - (1 - ALPHA) ** (1 / tests), p_pixels
+    assert own.mean() > 0.5
