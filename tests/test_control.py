@@ -93,7 +93,9 @@ def test_constant_environment_is_exact(scale):
     env = LatLongMap(np.full((16, 32, 3), 0.8, np.float32))
     scene = _sphere_under(env)
     scene.environment_scale = scale
-    image = np.asarray(render(scene, spp=1, seed=3))
+    # edges=0: one sample per pixel, each on the sphere or beside it (more samples at the rim
+    # would mix the two in its pixels)
+    image = np.asarray(render(scene, spp=1, seed=3, edges=0))
     sphere = np.any(image != image[0, 0], axis=-1)
     assert sphere.sum() > 50
     expected = np.array([0.7, 0.6, 0.5]) * 0.8 * scale

@@ -3,9 +3,11 @@
 One wavefront of ``width · height · spp`` lanes (:mod:`.camera`): primary rays, visibility in
 closed form or with Mitsuba (:mod:`.intersect`), specular bounces (:mod:`.transport`),
 diffenv's shading (:mod:`.shade`, lights in :mod:`.lights`), then one block reduction over
-each pixel's ``spp`` consecutive lanes (a box filter). A render of more lanes than ``max_lanes`` runs in passes (:mod:`.passes`; any size
-and spp, the same image for the same seed). Gradients flow to whatever map tensors the caller
-grad-enabled (environment texels, height texels) and to nothing else.
+each pixel's ``spp`` consecutive lanes (a box filter); silhouette pixels may take more
+samples (:mod:`.edges`). A render of more lanes than ``max_lanes`` runs in passes
+(:mod:`.passes`; any size and spp, the same image for the same seed). Gradients flow to
+whatever map tensors the caller grad-enabled (environment texels, height texels) and to
+nothing else.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from .. import _checks
 from ..scene import ESTIMATORS, Scene
 from ..shading.envlight import clear_lighting_cache
 from .camera import Lanes, camera_rays, primary_rays, sample_offsets
+from .edges import edge_pixels, edge_samples_for
 from .frozen import RECORDINGS, Described, fingerprint, frozen_render
 from .intersect import INTERSECTORS, analytic_shape, uses_closed_form
 from .lights import light_rotation
@@ -36,7 +39,8 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
            light_angle: float | None = None, jitter: bool = True,
            intersector: str = "auto", max_lanes: int | None = None, progress: bool = False,
            to_numpy: bool = False, bounces: int | None = None,
-           estimator: str | None = None, freeze: bool = True) -> mi.TensorXf:
+           estimator: str | None = None, freeze: bool = True,
+           edges: int | None = None) -> mi.TensorXf:
     """Render one camera of a scene: linear radiance, ``mi.TensorXf`` of shape [H, W, 3].
 
     Args:
@@ -62,6 +66,11 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
             and environment-lit diffuse objects (None: ``scene.estimator``; :mod:`.sampled`).
         freeze (bool): replay recorded kernels for a plan rendered before (:mod:`.frozen`);
             False traces every call (inputs rebuilt every call gain nothing from a recording).
+        edges (int | None): extra camera samples per spp in silhouette pixels (:mod:`.edges`:
+            pixels whose footprint spans two surfaces or a surface and the background, found
+            from the geometry before any sample is drawn, so still unbiased); None: by the
+            objects' materials with the unbiased estimator and ``jitter``
+            (``edges.material_edge_samples``), else 0.
 
     Returns:
         mi.TensorXf: [height, width, 3] (numpy.ndarray with ``to_numpy``). Differentiable with
@@ -69,7 +78,7 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
 
     Raises:
         TypeError, ValueError, diffenv.SceneError: bad scene (see ``Scene.validate``), spp,
-            seed, camera index, light_angle or intersector (the message says which).
+            seed, camera index, light_angle, intersector or edges (the message says which).
     """
     # ---- validate (a scene seen before, unchanged, was checked already) ----------------
     if not isinstance(scene, Scene):
@@ -99,6 +108,10 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
         lighting, shaders = prepare_sampled_lighting(scene), SAMPLED_SHADERS
     else:
         lighting, shaders = prepare_lighting(scene), SHADERS
+    # ---- silhouette pixels: more samples where the footprint spans two surfaces ---------
+    edge_samples = edge_samples_for(edges, estimator, jitter, scene)
+    silhouettes = (edge_pixels((described, camera, closed_form), scene, view, closed_form)
+                   if edge_samples and scene.objects else None)
     # ---- trace and shade each pass's lanes, box filter (.passes) ------------------------
     def body(seed) -> mi.TensorXf:
         def radiance(lanes: Lanes) -> mi.Color3f:
@@ -106,10 +119,10 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
             return path_radiance(scene, lanes, ray, closed_form, rotation, lighting, bounces,
                                  shaders)
         return render_passes(radiance, int(view.width), int(view.height), spp, seed,
-                             max_lanes, progress, to_numpy)
+                             max_lanes, progress, to_numpy, silhouettes, edge_samples)
     # Repeated calls replay recorded kernels (.frozen): the state is all the body reads.
     state = (Described(described, scene_arrays), camera, lighting, estimator, spp, rotation,
-             jitter, closed_form, max_lanes, bounces,
+             jitter, closed_form, max_lanes, bounces, silhouettes, edge_samples,
              None if closed_form else scene.mitsuba_scene())
     return frozen_render(body, state, seed, freeze=freeze and not (to_numpy or progress))
 

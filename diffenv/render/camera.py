@@ -33,7 +33,7 @@ from .. import _checks
 from ..sampling import qmc
 from ..scene import FAR_CLIP, NEAR_CLIP, Camera
 
-__all__ = ["Lanes", "pixel_lanes", "sample_offsets", "camera_rays", "primary_rays",
+__all__ = ["Lanes", "pixel_lanes", "sample_offsets", "camera_rays", "film_rays", "primary_rays",
            "tea_uniform_pair", "R2_ALPHA"]
 
 #: R2 sequence constants: 1/g and 1/g², g the plastic number (g³ = g + 1).
@@ -119,7 +119,13 @@ def camera_rays(camera: Camera, lanes: Lanes, jitter: bool = True) -> mi.Ray3f:
     dx, dy = sample_offsets(lanes.pixel, lanes.sample, lanes.spp, lanes.seed, jitter)
     film_x = (mi.Float(col) + dx) * (1.0 / width)
     film_y = (mi.Float(row) + dy) * (1.0 / height)
+    return film_rays(camera, width, height, film_x, film_y)
 
+
+def film_rays(camera: Camera, width: int, height: int, film_x: mi.Float, film_y: mi.Float
+              ) -> mi.Ray3f:
+    """The rays through film positions (film_x, film_y) ∈ [0, 1]² of a ``width × height``
+    film (module docstring: Mitsuba's ``perspective`` sensor)."""
     tan_half = math.tan(math.radians(float(camera.fov)) * 0.5)
     aspect = width / height
     local = mi.Vector3f((1.0 - 2.0 * film_x) * tan_half,

@@ -1,0 +1,191 @@
+"""Silhouette pixels sampled more (diffenv.render.edges): which pixels, unbiasedness, the
+variance they remove, passes and host assembly, gradients, defaults and errors."""
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from diffenv import procedural
+from diffenv.maps import LatLongMap
+from diffenv.render import edges as edge_module
+from diffenv.render import render
+from diffenv.render.edges import (EDGE_SAMPLES, edge_samples_for, material_edge_samples,
+                                  silhouette_pixels)
+from diffenv.render.intersect import uses_closed_form
+from diffenv.scene import Camera, Light, Material, Scene, SceneObject
+from diffenv.testing import texel_gradients
+from diffenv.testing.montecarlo import block_agreement, diffenv_runs
+
+from test_sampling import t_two_sided_p
+
+ALPHA = 1e-3
+DISTANCE, FOV = 4.0, 30.0
+DIFFUSE = Material("diffuse", color=(0.7, 0.6, 0.5), lit_by="environment")
+
+
+@pytest.fixture(scope="module")
+def sky():
+    return procedural.bake(LatLongMap, (32, 64, 3),
+                           procedural.Sky(sun_direction=(0.4, 0.6, 0.7),
+                                          sun_angular_radius=6.0))
+
+
+def _scene(env, material=DIFFUSE, size=16, objects=None):
+    camera = Camera(origin=(0.0, 0.0, DISTANCE), fov=FOV, width=size, height=size)
+    return Scene([camera], objects or [SceneObject("sphere", material)], environment=env)
+
+
+def _disc_crossings(size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel of a size² film looking at the unit sphere: whether the silhouette circle
+    meets the pixel's closed square (exact), and the covered fraction (64² sub-samples). In
+    the image plane z = 1 the silhouette is the circle of radius tan(asin(1/d)) about the
+    axis; pixel (row, col) spans x ∈ tan(fov/2)·[1 − 2(col+1)/size, 1 − 2 col/size]."""
+    half = math.tan(math.radians(FOV) / 2)
+    radius = math.tan(math.asin(1.0 / DISTANCE))
+    edges = half * (1 - 2 * np.arange(size + 1) / size)
+    low, high = np.minimum(edges[1:], edges[:-1]), np.maximum(edges[1:], edges[:-1])
+    nearest = np.where((low < 0) & (high > 0), 0.0, np.minimum(abs(low), abs(high)))
+    farthest = np.maximum(abs(low), abs(high))
+    near = np.hypot(nearest[:, None], nearest[None, :])
+    far = np.hypot(farthest[:, None], farthest[None, :])
+    meets = (near <= radius) & (far >= radius)
+    k = 64
+    sub = half * (1 - 2 * (np.arange(size * k) + 0.5) / (size * k))
+    inside = np.hypot(sub[:, None], sub[None, :]) < radius
+    return meets, inside.reshape(size, k, size, k).mean(axis=(1, 3))
+
+
+def test_silhouette_pixels_are_the_pixels_the_rim_crosses(sky):
+    """Every pixel found is one the silhouette circle meets (exact geometry), and every pixel
+    it cuts into parts of 10–90 % is found (the 5×5 probe points of a pixel, spaced a quarter
+    pixel, cannot all miss a part that large); pixels wholly inside or outside never are."""
+    size = 40
+    scene = _scene(sky, size=size)
+    found = np.zeros(size * size, bool)
+    found[silhouette_pixels(scene, scene.camera(0), uses_closed_form(scene.objects))] = True
+    found = found.reshape(size, size)
+    meets, coverage = _disc_crossings(size)
+    assert not (found & ~meets).any()
+    cut = (coverage > 0.1) & (coverage < 0.9)
+    assert cut.sum() > 50 and found[cut].all()
+    # Mitsuba's intersector finds the same pixels as the closed form
+    through_mitsuba = silhouette_pixels(scene, scene.camera(0), closed_form=False)
+    assert np.array_equal(np.flatnonzero(found.ravel()), through_mitsuba)
+
+
+def test_a_boundary_between_two_objects_is_a_silhouette(sky):
+    """Two overlapping spheres: the pixels where the front one hides the back one are found
+    too (different objects), and a scene without objects has none."""
+    objects = [SceneObject("sphere", DIFFUSE, translate=(-0.5, 0.0, 0.0)),
+               SceneObject("sphere", DIFFUSE, translate=(0.5, 0.0, -1.0))]
+    scene = _scene(sky, objects=objects, size=32)
+    two = set(silhouette_pixels(scene, scene.camera(0), True).tolist())
+    front = _scene(sky, objects=objects[:1], size=32)
+    one = set(silhouette_pixels(front, front.camera(0), True).tolist())
+    assert len(two - one) > 10          # the back sphere's own rim and where it meets the front
+    empty = Scene([scene.cameras[0]], [], environment=sky)
+    assert silhouette_pixels(empty, empty.camera(0), True).size == 0
+
+
+def test_extra_samples_keep_the_expectation_and_cut_the_rim_noise(sky):
+    """Renders with 4 extra samples per spp at the rim against renders without (independent
+    seeds): per-pixel Welch tests, Šidák at 1e-3, agree; the rim pixels' variance over the
+    runs falls at least 2× (expected ~5× from the sample count alone: 1 + 4 times the
+    samples; 2× leaves room for 48 runs' scatter over ~40 pixels)."""
+    scene = _scene(sky)
+    rim = silhouette_pixels(scene, scene.camera(0), True)
+    runs = 48
+    plain = diffenv_runs(lambda s: render(scene, spp=4, seed=s, edges=0), runs)
+    more = diffenv_runs(lambda s: render(scene, spp=4, seed=s + 5000, edges=4), runs)
+    agreement = block_agreement(plain.astype(np.float64), more.astype(np.float64), block=1)
+    p = t_two_sided_p(agreement.max_t, agreement.min_dof)
+    assert p > 1 - (1 - ALPHA) ** (1 / agreement.tests), p
+    variance = [r.reshape(runs, -1, 3)[:, rim].var(axis=0).mean() for r in (plain, more)]
+    assert variance[1] < 0.5 * variance[0], variance
+    inside = np.setdiff1d(np.arange(256), rim)
+    # the other pixels are the same samples: bitwise the same image there for one seed
+    a, b = (np.asarray(render(scene, spp=4, seed=9, edges=e)).reshape(-1, 3) for e in (0, 4))
+    assert np.array_equal(a[inside], b[inside]) and not np.array_equal(a[rim], b[rim])
+
+
+def test_passes_and_host_assembly_give_the_same_image(sky):
+    """A budget of a few lanes per pass (the rim's extra samples in passes of whole pixels)
+    gives the image bitwise; host assembly (to_numpy) to float rounding."""
+    scene = _scene(sky, size=12)
+    image = np.asarray(render(scene, spp=2, seed=3, edges=4))
+    assert np.array_equal(image, np.asarray(render(scene, spp=2, seed=3, edges=4,
+                                                   max_lanes=24)))
+    host = render(scene, spp=2, seed=3, edges=4, to_numpy=True)
+    # float32 arithmetic in another order: a few ulps
+    assert np.allclose(host, image, rtol=1e-6, atol=1e-7)
+
+
+def test_texel_gradients_through_the_rim_match_finite_differences():
+    """∂(rim pixels)/∂(texels) by AD against central differences. A sky without a sun has
+    no bright set, so the estimate (BSDF samples, fixed by the seed) is linear in the texels
+    and the two agree to float32 rounding."""
+    base = np.asarray(procedural.bake(
+        LatLongMap, (8, 16, 3), procedural.Sky(sun_direction=(0.4, 0.6, 0.7),
+                                               sun_radiance=0.0)).data)
+    material = Material("rough_mirror", alpha=0.3, color=(0.9, 0.8, 0.7))
+    probe = _scene(LatLongMap(base), material, size=10)
+    rim = mi.UInt32(silhouette_pixels(probe, probe.camera(0), True).astype(np.uint32))
+
+    def pixels(tensor):
+        image = render(_scene(LatLongMap(tensor), material, size=10), spp=4, seed=2)
+        flat = image.array
+        return dr.gather(mi.Float, flat, rim * 3) + dr.gather(mi.Float, flat, rim * 3 + 1)
+
+    indices = [int(np.ravel_multi_index(i, base.shape)) for i in
+               ((4, 8, 0), (3, 2, 1), (5, 12, 2), (2, 5, 0))]
+    ad, fd = texel_gradients(pixels, base, indices, h=1e-2)
+    # linear in the texels: float32 rounding of the pixel sums over h only
+    assert np.allclose(ad, fd, rtol=1e-2, atol=1e-4 * np.abs(fd).max()), (ad, fd)
+    assert np.abs(ad).max() > 0
+
+
+def test_defaults_and_errors(sky):
+    """Extra samples by material with the unbiased estimator and jittered samples; none for
+    the prefiltered preview, deterministic rays, mirrors, glass, narrow lobes and a scene
+    that emits nothing."""
+    diffuse = SceneObject("sphere", DIFFUSE)
+    narrow = SceneObject("sphere", Material("rough_mirror", alpha=0.05))
+    wide = SceneObject("sphere", Material("rough_mirror", alpha=0.2))
+
+    def default(objects, estimator="unbiased", jitter=True, environment=sky):
+        scene = Scene([Camera()], objects, environment=environment)
+        return edge_samples_for(None, estimator, jitter, scene)
+    assert default([diffuse]) == EDGE_SAMPLES > 0
+    assert default([narrow]) == 0
+    assert default([narrow, wide]) == EDGE_SAMPLES
+    assert default([diffuse], estimator="prefiltered") == 0
+    assert default([diffuse], jitter=False) == 0
+    assert default([diffuse], environment=None) == 0
+    lit = Scene([Camera()], [diffuse], lights=[Light("point", position=(1.0, 1.0, 3.0))])
+    assert edge_samples_for(None, "unbiased", True, lit) == EDGE_SAMPLES
+    assert edge_samples_for(3, "prefiltered", False, lit) == 3
+    assert material_edge_samples(Material("mirror")) == 0
+    assert material_edge_samples(Material("glass")) == 0
+    for bad in (-1, 1.5, "4"):
+        with pytest.raises(ValueError, match="edges must be an integer >= 0"):
+            edge_samples_for(bad, "unbiased", True, lit)
+
+
+def test_the_pre_pass_runs_once_per_geometry(sky, monkeypatch):
+    """A second render of the same scene reads the cached pixels; a moved camera finds new
+    ones."""
+    scene = _scene(sky, size=8)
+    calls = []
+    original = edge_module.silhouette_pixels
+    monkeypatch.setattr(edge_module, "silhouette_pixels",
+                        lambda *a, **k: calls.append(1) or original(*a, **k))
+    edge_module._CACHE.clear()
+    render(scene, spp=1, seed=0)
+    render(scene, spp=1, seed=1)
+    assert len(calls) == 1
+    scene.cameras[0].origin = (0.0, 0.5, DISTANCE)
+    render(scene, spp=1, seed=0)
+    assert len(calls) == 2
