@@ -113,14 +113,13 @@ def test_extra_samples_keep_the_expectation_and_cut_the_rim_noise(sky):
 
 def test_passes_and_host_assembly_give_the_same_image(sky):
     """A budget of a few lanes per pass (the rim's extra samples in passes of whole pixels)
-    gives the image bitwise; host assembly (to_numpy) to float rounding."""
+    gives the image bitwise, on the device and assembled on the host."""
     scene = _scene(sky, size=12)
     image = np.asarray(render(scene, spp=2, seed=3, edges=4))
     assert np.array_equal(image, np.asarray(render(scene, spp=2, seed=3, edges=4,
                                                    max_lanes=24)))
-    host = render(scene, spp=2, seed=3, edges=4, to_numpy=True)
-    # float32 arithmetic in another order: a few ulps
-    assert np.allclose(host, image, rtol=1e-6, atol=1e-7)
+    host = render(scene, spp=2, seed=3, edges=4, to_numpy=True, max_lanes=30)
+    assert np.array_equal(host, image)
 
 
 def test_texel_gradients_through_the_rim_match_finite_differences():
@@ -189,3 +188,20 @@ def test_the_pre_pass_runs_once_per_geometry(sky, monkeypatch):
     scene.cameras[0].origin = (0.0, 0.5, DISTANCE)
     render(scene, spp=1, seed=0)
     assert len(calls) == 2
+
+
+def test_the_extra_samples_run_the_films_kernel(sky):
+    """The rim's extra sets are a second launch of the film's shading kernel (same hash: one
+    compilation, which a first render pays), not a kernel of their own."""
+    scene = _scene(sky, size=24)
+    dr.eval()
+    dr.kernel_history_clear()
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.eval(render(scene, spp=2, seed=1, edges=4, freeze=False))
+        history = dr.kernel_history([dr.KernelType.JIT])
+    largest = max(k["operation_count"] for k in history)
+    shading = [k for k in history if k["operation_count"] == largest]
+    assert len(shading) == 2 and shading[0]["hash"] == shading[1]["hash"]
+    assert {k["size"] for k in shading} == {24 * 24 * 2,
+                                            len(silhouette_pixels(scene, scene.camera(0),
+                                                                  True)) * 4 * 2}

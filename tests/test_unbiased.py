@@ -288,7 +288,10 @@ def test_gradients_through_repeated_renders_are_not_frozen(sky):
         dr.backward(dr.sum(render(scene, spp=4, seed=5).array))
         grads.append(np.asarray(dr.grad(data)))
         dr.clear_grad(data)
-    assert np.array_equal(grads[0], grads[2]) and np.abs(grads[0]).max() > 0
+    # the backward pass's atomic scatter-adds into the texels may sum in another order from
+    # one call to the next (float rounding); a replayed recording would lose the gradient
+    assert np.allclose(grads[0], grads[2], rtol=1e-5, atol=1e-6 * np.abs(grads[0]).max())
+    assert np.abs(grads[0]).max() > 0
 
 
 def test_proxy_scenes_use_bsdf_sampling_only(sky):

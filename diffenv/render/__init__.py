@@ -18,7 +18,7 @@ from .. import _checks
 from ..scene import ESTIMATORS, Scene
 from ..shading.envlight import clear_lighting_cache
 from .camera import Lanes, camera_rays, primary_rays, sample_offsets
-from .edges import edge_pixels, edge_samples_for
+from .edges import edge_samples_for, extra_samples
 from .frozen import RECORDINGS, Described, fingerprint, frozen_render
 from .intersect import INTERSECTORS, analytic_shape, uses_closed_form
 from .lights import light_rotation
@@ -66,7 +66,7 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
             and environment-lit diffuse objects (None: ``scene.estimator``; :mod:`.sampled`).
         freeze (bool): replay recorded kernels for a plan rendered before (:mod:`.frozen`);
             False traces every call (inputs rebuilt every call gain nothing from a recording).
-        edges (int | None): extra camera samples per spp in silhouette pixels (:mod:`.edges`:
+        edges (int | None): extra sets of spp samples in silhouette pixels (:mod:`.edges`:
             pixels whose footprint spans two surfaces or a surface and the background, found
             from the geometry before any sample is drawn, so still unbiased); None: by the
             objects' materials with the unbiased estimator and ``jitter``
@@ -110,8 +110,8 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
         lighting, shaders = prepare_lighting(scene), SHADERS
     # ---- silhouette pixels: more samples where the footprint spans two surfaces ---------
     edge_samples = edge_samples_for(edges, estimator, jitter, scene)
-    silhouettes = (edge_pixels((described, camera, closed_form), scene, view, closed_form)
-                   if edge_samples and scene.objects else None)
+    extra = (extra_samples((described, camera, closed_form), scene, view, closed_form,
+                           edge_samples) if edge_samples and scene.objects else None)
     # ---- trace and shade each pass's lanes, box filter (.passes) ------------------------
     def body(seed) -> mi.TensorXf:
         def radiance(lanes: Lanes) -> mi.Color3f:
@@ -119,10 +119,10 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
             return path_radiance(scene, lanes, ray, closed_form, rotation, lighting, bounces,
                                  shaders)
         return render_passes(radiance, int(view.width), int(view.height), spp, seed,
-                             max_lanes, progress, to_numpy, silhouettes, edge_samples)
+                             max_lanes, progress, to_numpy, extra)
     # Repeated calls replay recorded kernels (.frozen): the state is all the body reads.
     state = (Described(described, scene_arrays), camera, lighting, estimator, spp, rotation,
-             jitter, closed_form, max_lanes, bounces, silhouettes, edge_samples,
+             jitter, closed_form, max_lanes, bounces, extra,
              None if closed_form else scene.mitsuba_scene())
     return frozen_render(body, state, seed, freeze=freeze and not (to_numpy or progress))
 

@@ -52,6 +52,9 @@ class Lanes:
         spp (int): samples per pixel.
         seed (int): the render's seed; estimators that draw their own random numbers derive
             their streams from it (see :func:`tea_uniform_pair`).
+        key (mi.UInt32 | None): what seeds each lane's sequences (None: its pixel); a
+            pixel's extra samples (:mod:`.edges`) have keys of their own, so that their
+            sequences are independent of its first spp.
     """
 
     pixel: mi.UInt32
@@ -60,6 +63,12 @@ class Lanes:
     height: int
     spp: int
     seed: int
+    key: mi.UInt32 | None = None
+
+    @property
+    def sequence_key(self) -> mi.UInt32:
+        """The key of the lanes' random sequences (:attr:`key`, else :attr:`pixel`)."""
+        return self.pixel if self.key is None else self.key
 
 
 def pixel_lanes(camera: Camera, spp: int, seed: int) -> Lanes:
@@ -116,7 +125,7 @@ def camera_rays(camera: Camera, lanes: Lanes, jitter: bool = True) -> mi.Ray3f:
     width, height = lanes.width, lanes.height
     row = lanes.pixel // width
     col = lanes.pixel - row * width
-    dx, dy = sample_offsets(lanes.pixel, lanes.sample, lanes.spp, lanes.seed, jitter)
+    dx, dy = sample_offsets(lanes.sequence_key, lanes.sample, lanes.spp, lanes.seed, jitter)
     film_x = (mi.Float(col) + dx) * (1.0 / width)
     film_y = (mi.Float(row) + dy) * (1.0 / height)
     return film_rays(camera, width, height, film_x, film_y)

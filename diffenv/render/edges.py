@@ -7,19 +7,21 @@ orange at 128² (the rest: the lighting and the bump detail inside the disc). A
 deterministic pre-pass finds those pixels — rays through a ``LATTICE`` × ``LATTICE`` grid of
 film points per pixel, corners included, and a pixel is a *silhouette pixel* where the
 objects (or the background) its points hit are not all the same — and the render gives each
-of them ``edges · spp`` more samples (:func:`diffenv.render.passes.render_passes`), the
-pixel's value the mean of all its ``(1 + factor) · spp`` samples.
+of them ``edges`` more sets of spp samples, a second launch of the film's kernel
+(:class:`diffenv.render.passes.ExtraSamples`), the pixel's value the mean of all its
+``(1 + edges) · spp`` samples.
 
 The choice of pixels depends on the geometry and the camera only, never on a sample drawn,
 so every pixel's estimate stays an unbiased mean of samples of its footprint (adaptive
 sampling that reads the samples' values is biased, Kirk & Arvo 1991, "Unbiased sampling
 techniques for image synthesis", SIGGRAPH; this is a partition fixed beforehand).
 A feature thinner than the lattice's spacing can go unnoticed: its pixels keep spp samples,
-unbiased, only noisier. The extra samples are their own scrambled sequence (a seed derived
-from the render's, :func:`extra_seed`), so they are independent of the pixel's first spp.
+unbiased, only noisier. Each extra set is a scrambled sequence of its own (keyed by its
+virtual pixel), independent of the pixel's first spp, which are bitwise the samples it takes
+without them.
 
-The pre-pass costs one host read-back per (scene geometry, camera): :func:`edge_pixels`
-caches its result under the render's fingerprint of the scene.
+The pre-pass costs one host read-back per (scene geometry, camera): :func:`extra_samples`
+caches its result under the render's description of the scene.
 """
 
 from __future__ import annotations
@@ -31,15 +33,15 @@ import mitsuba as mi
 import numpy as np
 
 from .. import _checks
-from ..sampling import qmc
 from .camera import film_rays
 from .intersect import trace
+from .passes import ExtraSamples
 from .sampled import NARROW_ALPHA
 
-__all__ = ["EDGE_SAMPLES", "LATTICE", "silhouette_pixels", "edge_pixels", "extra_seed",
+__all__ = ["EDGE_SAMPLES", "LATTICE", "silhouette_pixels", "extra_samples",
            "edge_samples_for", "material_edge_samples"]
 
-#: Extra camera samples per spp of a silhouette pixel (:func:`material_edge_samples`, the
+#: Extra sets of spp camera samples of a silhouette pixel (:func:`material_edge_samples`, the
 #: default of ``render(edges=None)`` with the unbiased estimator). On the sky-lit orange at
 #: 128² relMSE × time^1.35 (the path tracer's slope) was lowest at 4 of 0, 2, 4, 8, 16, at
 #: 1, 4 and 16 spp; the prefiltered preview keeps its images (0).
@@ -48,11 +50,9 @@ EDGE_SAMPLES = 4
 LATTICE = 4
 #: Probe rays per pre-pass kernel (bands of pixel rows beyond it), for large films.
 _PROBE_LANES = 1 << 22
-#: Silhouette pixels of the scenes rendered last: (scene fingerprint, camera, ...) -> array.
-_CACHE: "OrderedDict[tuple, mi.UInt32]" = OrderedDict()
+#: Extra-sample tables of the scenes rendered last: (scene description, camera, ...) -> them.
+_CACHE: "OrderedDict[tuple, ExtraSamples]" = OrderedDict()
 _CACHE_SIZE = 32
-#: Added to the render's seed for the extra samples' sequence (a golden-ratio constant).
-_EXTRA_STREAM = 0x9E3779B9
 
 
 def silhouette_pixels(scene, camera, closed_form: bool, lattice: int = LATTICE) -> np.ndarray:
@@ -93,24 +93,20 @@ def _object_ids(scene, camera, closed_form: bool, lattice: int, first_row: int, 
     return np.asarray(ids + dr.zeros(mi.UInt32, dr.width(point)))
 
 
-def edge_pixels(key: tuple, scene, camera, closed_form: bool) -> mi.UInt32:
-    """:func:`silhouette_pixels` as a ``mi.UInt32`` array, cached under ``key`` (the
-    render's description of the scene, the camera index and the intersector)."""
-    pixels = _CACHE.get(key)
-    if pixels is None:
+def extra_samples(key: tuple, scene, camera, closed_form: bool, sets: int) -> ExtraSamples:
+    """The :class:`~.passes.ExtraSamples` of ``camera``'s silhouette pixels
+    (:func:`silhouette_pixels`) at ``sets`` extra sets of spp samples each, cached under
+    ``key`` (the render's description of the scene, the camera index, the intersector)."""
+    full = key + (sets,)
+    tables = _CACHE.get(full)
+    if tables is None:
         found = silhouette_pixels(scene, camera, closed_form)
-        pixels = _CACHE[key] = mi.UInt32(found.astype(np.uint32))
-        dr.eval(pixels)
+        tables = _CACHE[full] = ExtraSamples(found, int(camera.width) * int(camera.height),
+                                             sets)
         while len(_CACHE) > _CACHE_SIZE:
             _CACHE.popitem(last=False)
-    _CACHE.move_to_end(key)
-    return pixels
-
-
-def extra_seed(seed) -> mi.UInt32:
-    """The seed of the silhouette pixels' extra samples: a hash of the render's (an int or
-    its opaque ``mi.UInt32``), so that they are a sequence of their own."""
-    return qmc.hash32(qmc.opaque_seed(seed) + _EXTRA_STREAM)
+    _CACHE.move_to_end(full)
+    return tables
 
 
 def edge_samples_for(edges: int | None, estimator: str, jitter: bool, scene) -> int:

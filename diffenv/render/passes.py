@@ -29,7 +29,7 @@ import numpy as np
 
 from .camera import Lanes
 
-__all__ = ["MAX_LANES", "LANE_LIMIT", "Pass", "plan_passes", "render_passes"]
+__all__ = ["MAX_LANES", "LANE_LIMIT", "Pass", "plan_passes", "render_passes", "ExtraSamples"]
 
 #: Default lanes per pass: 2²⁴ (16.8 M). The evaluated per-lane colours take 12 bytes each, a
 #: few hundred MB per pass, on either backend; 256² at 256 spp is still one pass.
@@ -61,20 +61,21 @@ def plan_passes(pixels: int, spp: int, max_lanes: int = MAX_LANES) -> list[Pass]
             for p in range(0, pixels, per_pass) for s in range(0, spp, chunk)]
 
 
-def _lanes(part: Pass, width: int, height: int, spp: int, seed, pixels=None) -> Lanes:
-    """The lanes of ``part``; with ``pixels`` (a ``mi.UInt32`` of film pixel indices) the
-    pass's pixel ranges index that list instead of the film."""
+def _lanes(part: Pass, width: int, height: int, spp: int, seed, tables=None) -> Lanes:
+    """The lanes of ``part``; with ``tables`` (:class:`ExtraSamples`) the pass's pixel
+    ranges index its virtual pixels (a film pixel and a sequence key each)."""
     lane = dr.arange(mi.UInt32, part.pixels * part.samples)
-    if pixels is None and part.pixels == width * height and part.samples == spp:
+    if tables is None and part.pixels == width * height and part.samples == spp:
         pixel = lane // spp                                          # the whole render
         return Lanes(pixel, lane - pixel * spp, width, height, spp, seed)
     # The first pixel and sample are opaque: every full pass replays one compiled kernel.
     local = lane // part.samples
     sample = lane - local * part.samples + dr.opaque(mi.UInt32, part.first_sample)
     pixel = local + dr.opaque(mi.UInt32, part.first_pixel)
-    if pixels is not None:
-        pixel = dr.gather(mi.UInt32, pixels, pixel)
-    return Lanes(pixel, sample, width, height, spp, seed)
+    if tables is None:
+        return Lanes(pixel, sample, width, height, spp, seed)
+    return Lanes(dr.gather(mi.UInt32, tables.pixel, pixel), sample, width, height, spp, seed,
+                 key=pixel)
 
 
 def pixel_sums(color: mi.Color3f, pixels: int, samples: int) -> mi.Color3f:
@@ -93,15 +94,21 @@ def pixel_sums(color: mi.Color3f, pixels: int, samples: int) -> mi.Color3f:
                                                   mode="evaluated"), order="C")
 
 
-def _ranges(radiance, plan: list[Pass], lanes_of, spp: int, bar):
+def _ranges(radiance, plan: list[Pass], lanes_of, spp: int, bar, separate: bool = False):
     """Yield (first pixel, mean Color3f) of every pixel range of ``plan``, whose lanes
-    ``lanes_of(part)`` builds."""
+    ``lanes_of(part)`` builds; ``separate``: each pass's colours evaluated by themselves."""
     index = 0
     while index < len(plan):
         first, total = plan[index], None
         while index < len(plan) and plan[index].first_pixel == first.first_pixel:
             part = plan[index]
-            sums = pixel_sums(radiance(lanes_of(part)), part.pixels, part.samples)
+            color = radiance(lanes_of(part))
+            if separate:
+                # the shading kernel's own outputs, not the flattening's scatter (whose
+                # offsets are literals of the pass's width): then every pass, the extra
+                # samples' included, is the same kernel, compiled once
+                dr.eval(color)
+            sums = pixel_sums(color, part.pixels, part.samples)
             if part.samples == spp:
                 total = sums * (1.0 / spp)      # as the one-pass box filter computes it
             else:                                # a sample range: accumulate in float64
@@ -116,10 +123,33 @@ def _ranges(radiance, plan: list[Pass], lanes_of, spp: int, bar):
         yield first.first_pixel, total
 
 
+class ExtraSamples:
+    """The *virtual pixels* of a render whose film pixels ``edges`` take ``sets`` more sets
+    of spp samples (:mod:`.edges`): the film's pixels 0 … P − 1, then set j of edge pixel e
+    at P + e·sets + j. Every virtual pixel's samples are one scrambled sequence keyed by its
+    own index (a film pixel's key is its index, as without extra samples). The film's and
+    the extra sets' lanes are separate passes of one traced kernel (opaque offsets): a
+    second launch, not a second compilation.
+
+    Attributes:
+        pixel (mi.UInt32): the film pixel of each virtual pixel.
+        edges (mi.UInt32): the film pixels with extra sets; sets (int): sets each.
+        pixels (int): the film's pixels.
+    """
+
+    _diffenv_stable = True          # built once per (silhouette pixels, sets), never changed
+
+    def __init__(self, edges: np.ndarray, pixels: int, sets: int):
+        edges = np.asarray(edges, np.uint32)
+        self.sets, self.pixels, self.count = int(sets), int(pixels), int(edges.size)
+        self.pixel = mi.UInt32(np.concatenate([np.arange(pixels, dtype=np.uint32),
+                                               np.repeat(edges, sets)]))
+        self.edges = mi.UInt32(edges)
+
+
 def render_passes(radiance, width: int, height: int, spp: int, seed: int,
                   max_lanes: int | None = None, progress: bool = False,
-                  to_numpy: bool = False, edges: mi.UInt32 | None = None,
-                  edge_samples: int = 0):
+                  to_numpy: bool = False, extra: ExtraSamples | None = None):
     """The box-filtered image of ``radiance(lanes) -> mi.Color3f`` (one colour per lane).
 
     Args:
@@ -128,63 +158,74 @@ def render_passes(radiance, width: int, height: int, spp: int, seed: int,
         max_lanes (int | None): lanes per pass (default :data:`MAX_LANES`).
         progress (bool): a tqdm bar (stderr) when there are several passes.
         to_numpy (bool): assemble a float32 numpy array on the host (module docstring).
-        edges (mi.UInt32 | None): film pixels that take ``edge_samples · spp`` more samples
-            (:mod:`.edges`: silhouette pixels), their value the mean of all their samples.
-        edge_samples (int): extra samples per spp of each pixel of ``edges`` (0: none).
+        extra (ExtraSamples | None): film pixels that take more sets of spp samples, their
+            value the mean of all their samples (:mod:`.edges`).
 
     Returns:
         mi.TensorXf | numpy.ndarray: [height, width, 3].
     """
     pixels = width * height
-    max_lanes = MAX_LANES if max_lanes is None else max_lanes
-    plan = plan_passes(pixels, spp, max_lanes)
-    extra = edge_samples * spp if edges is not None and dr.width(edges) else 0
-    edge_plan = plan_passes(dr.width(edges), extra, max_lanes) if extra else []
+    if extra is not None and not extra.count:
+        extra = None
+    budget = MAX_LANES if max_lanes is None else max_lanes
+    plan = plan_passes(pixels, spp, budget)
+    extra_plan = [] if extra is None else [
+        Pass(p.first_pixel + pixels, p.pixels, p.first_sample, p.samples)
+        for p in plan_passes(extra.count * extra.sets, spp, budget)]
     bar = None
-    if progress and len(plan) + len(edge_plan) > 1:
+    if progress and len(plan) + len(extra_plan) > 1:
         from tqdm.auto import tqdm
-        bar = tqdm(total=pixels * spp + (dr.width(edges) * extra if extra else 0),
+        bar = tqdm(total=(pixels + (extra.count * extra.sets if extra else 0)) * spp,
                    desc="render", unit="lane", unit_scale=True, dynamic_ncols=True)
+
+    def lanes_of(part: Pass) -> Lanes:
+        return _lanes(part, width, height, spp, seed, extra)
     try:
-        ranges = _ranges(radiance, plan, lambda part: _lanes(part, width, height, spp, seed),
-                         spp, bar)
-        extra_mean = None
-        if extra:
-            from .edges import extra_seed
-            seeded = extra_seed(seed)
-            parts = [color for _, color in _ranges(
-                radiance, edge_plan,
-                lambda part: _lanes(part, width, height, extra, seeded, edges), extra, bar)]
-            extra_mean = parts[0] if len(parts) == 1 else mi.Color3f(
-                *(dr.concat([c[k] for c in parts]) for k in range(3)))
-        share = extra / (spp + extra) if extra else 0.0    # the extra samples' weight
+        separate = extra is not None
+        ranges = _ranges(radiance, plan, lanes_of, spp, bar, separate)
+        sets = None if extra is None else [color for _, color in _ranges(
+            radiance, extra_plan, lanes_of, spp, bar, separate)]
         if to_numpy:
             image = np.empty((pixels, 3), np.float32)
             for first, color in ranges:
                 image[first:first + dr.width(color)] = np.asarray(dr.ravel(color)).reshape(-1, 3)
-            if extra:
-                where = np.asarray(edges).astype(np.int64)
-                mean = np.asarray(dr.ravel(extra_mean)).reshape(-1, 3)
-                image[where] += np.float32(share) * (mean - image[where])
+            if extra is not None:
+                _mix_on_host(image, np.concatenate(
+                    [np.asarray(dr.ravel(c)).reshape(-1, 3) for c in sets]), extra)
             return image.reshape(height, width, 3)
         parts = [dr.ravel(color) for _, color in ranges]
         flat = parts[0] if len(parts) == 1 else dr.concat(parts)
-        if extra:
-            flat = _mixed_in(flat, edges, extra_mean, share)
+        if extra is not None:
+            flat = _mixed(flat, dr.concat([dr.ravel(c) for c in sets]) if len(sets) > 1
+                          else dr.ravel(sets[0]), extra)
         return mi.TensorXf(flat, shape=(height, width, 3))
     finally:
         if bar is not None:
             bar.close()
 
 
-def _mixed_in(flat: mi.Float, edges: mi.UInt32, extra_mean: mi.Color3f, share: float
-              ) -> mi.Float:
-    """``flat`` (interleaved RGB per pixel) with each pixel of ``edges`` moved to
-    (1 − share)·its value + share·``extra_mean`` (the mean of all its samples, weighted by
-    their counts); differentiable in both."""
+def _mixed(flat: mi.Float, sets: mi.Float, extra: ExtraSamples) -> mi.Float:
+    """``flat`` (the film's interleaved RGB means) with each pixel of ``extra.edges`` moved
+    to the mean of its own and its extra sets' means (``sets``, interleaved, edge-major:
+    equal sample counts, equal weights); differentiable in both."""
     added = dr.zeros(mi.Float, dr.width(flat))
+    edge = dr.arange(mi.UInt32, extra.count)
     for channel in range(3):
-        index = edges * 3 + channel
-        dr.scatter_add(added, share * (extra_mean[channel] - dr.gather(mi.Float, flat, index)),
-                       index)
+        index = extra.edges * 3 + channel
+        own = dr.gather(mi.Float, flat, index)
+        total = own
+        for j in range(extra.sets):     # a new array each time: += would change own too
+            total = total + dr.gather(mi.Float, sets, (edge * extra.sets + j) * 3 + channel)
+        dr.scatter_add(added, total * (1.0 / (1 + extra.sets)) - own, index)
     return flat + added
+
+
+def _mix_on_host(image: np.ndarray, sets: np.ndarray, extra: ExtraSamples) -> None:
+    """:func:`_mixed` in place on host arrays ([P, 3] and [count · sets, 3]), in float32 and
+    in the device's order of operations: the same bits."""
+    edges = np.asarray(extra.edges).astype(np.int64)
+    own = image[edges]
+    total = own.copy()
+    for j in range(extra.sets):
+        total += sets[j::extra.sets]
+    image[edges] = own + (total * np.float32(1.0 / (1 + extra.sets)) - own)

@@ -130,7 +130,8 @@ def prepare_sampled_lighting(scene: Scene, splits: int | None = DEFAULT_SPLITS
 
 def _pairs(surface: Surface, splits: int):
     lanes = surface.lanes
-    sequence = qmc.PixelSequence(lanes.pixel, lanes.sample, lanes.spp, lanes.seed, splits)
+    sequence = qmc.PixelSequence(lanes.sequence_key, lanes.sample, lanes.spp, lanes.seed,
+                                 splits)
     return sequence.pair
 
 

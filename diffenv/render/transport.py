@@ -100,7 +100,7 @@ class _Step:
     def __init__(self, scene, lanes, closed_form, rotation, lighting, bounces):
         self.scene, self.lanes, self.closed_form = scene, lanes, closed_form
         self.rotation, self.lighting, self.bounces = rotation, lighting, bounces
-        self.pixel_seed = qmc.pixel_seed(lanes.pixel, lanes.seed)
+        self.pixel_seed = qmc.pixel_seed(lanes.sequence_key, lanes.seed)
 
     def uniform(self, depth: mi.UInt32) -> mi.Float:
         """A uniform number per lane, stratified over each pixel's samples, new per hit."""
