@@ -41,10 +41,11 @@ from .sampled import NARROW_ALPHA
 __all__ = ["EDGE_SAMPLES", "LATTICE", "silhouette_pixels", "extra_samples",
            "edge_samples_for", "material_edge_samples"]
 
-#: Extra sets of spp camera samples of a silhouette pixel (:func:`material_edge_samples`, the
-#: default of ``render(edges=None)`` with the unbiased estimator). On the sky-lit orange at
-#: 128² relMSE × time^1.35 (the path tracer's slope) was lowest at 4 of 0, 2, 4, 8, 16, at
-#: 1, 4 and 16 spp; the prefiltered preview keeps its images (0).
+#: Extra sets of spp camera samples of a silhouette pixel (:func:`material_edge_samples`,
+#: the default of ``render(edges=None)`` with the unbiased estimator). Of 0, 2, 4, 8 on the
+#: sky-lit orange and the α = 0.2 sphere at 128², 1–16 spp, 4 gave the lowest relMSE ×
+#: time^1.35 (the path tracer's slope) or one within the timings' noise of it; the
+#: prefiltered preview keeps its images (0).
 EDGE_SAMPLES = 4
 #: Probe points per pixel side (a (LATTICE + 1)² grid per pixel, shared with its neighbours).
 LATTICE = 4
