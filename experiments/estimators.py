@@ -11,8 +11,9 @@ Scenes: the glossy seed spheres (GGX α = 0.05, 0.2, 0.5, 6×64² cube) and the 
 handed to Mitsuba as a 4096×2048 lat-long resample (``reference.envmap_height`` = 2048), so
 that the resampling's blur stays below the reference's noise.
 
-* diffenv: :func:`diffenv.render` with ``estimator`` = "unbiased" and "prefiltered" at 1, 4,
-  16, 64, 256 spp (unbiased also at 1024 and 4096: does its error keep falling to the
+* diffenv: :func:`diffenv.render` with ``estimator`` = "unbiased" and "prefiltered" (each
+  with the renderer's defaults: silhouette pixels' extra samples by material,
+  :mod:`diffenv.render.edges`, with the unbiased one) at 1, 4, 16, 64, 256 spp (unbiased also at 1024 and 4096: does its error keep falling to the
   reference's noise?). Warm time: median of ``--repeats`` calls after two untimed ones (so
   the render is frozen, :mod:`diffenv.render.frozen`), each ending with the image on the host.
   Error: relative MSE (compare.py's metric) against the reference, mean of ``--seeds`` seeds.
