@@ -147,19 +147,20 @@ def test_texel_gradients_through_the_rim_match_finite_differences():
 
 
 def test_defaults_and_errors(sky):
-    """Extra samples by material with the unbiased estimator and jittered samples; none for
-    the prefiltered preview, deterministic rays, mirrors, glass, narrow lobes and a scene
-    that emits nothing."""
+    """Extra samples by material with the unbiased estimator and jittered samples (rough
+    conductors only under a bright set); none for the prefiltered preview, deterministic
+    rays, mirrors, glass, narrow lobes and a scene that emits nothing."""
     diffuse = SceneObject("sphere", DIFFUSE)
     narrow = SceneObject("sphere", Material("rough_mirror", alpha=0.05))
     wide = SceneObject("sphere", Material("rough_mirror", alpha=0.2))
 
-    def default(objects, estimator="unbiased", jitter=True, environment=sky):
+    def default(objects, estimator="unbiased", jitter=True, environment=sky, bright=True):
         scene = Scene([Camera()], objects, environment=environment)
-        return edge_samples_for(None, estimator, jitter, scene)
-    assert default([diffuse]) == EDGE_SAMPLES > 0
+        return edge_samples_for(None, estimator, jitter, scene, bright)
+    assert default([diffuse]) == default([diffuse], bright=False) == EDGE_SAMPLES > 0
     assert default([narrow]) == 0
     assert default([narrow, wide]) == EDGE_SAMPLES
+    assert default([narrow, wide], bright=False) == 0     # no sun for the rim to catch
     assert default([diffuse], estimator="prefiltered") == 0
     assert default([diffuse], jitter=False) == 0
     assert default([diffuse], environment=None) == 0
@@ -205,3 +206,16 @@ def test_the_extra_samples_run_the_films_kernel(sky):
     assert {k["size"] for k in shading} == {24 * 24 * 2,
                                             len(silhouette_pixels(scene, scene.camera(0),
                                                                   True)) * 4 * 2}
+
+
+def test_a_rough_conductor_takes_extra_samples_only_under_a_bright_set(sky):
+    """render()'s default for an α = 0.3 conductor: the rim's pixels change (extra samples)
+    under the sun, and are bitwise those of edges=0 under the same sky without it."""
+    material = Material("rough_mirror", alpha=0.3, color=(0.9, 0.8, 0.7))
+    dull = procedural.bake(LatLongMap, (32, 64, 3),
+                           procedural.Sky(sun_direction=(0.4, 0.6, 0.7), sun_radiance=0.0))
+    for env, extra in ((sky, True), (dull, False)):
+        scene = _scene(env, material)
+        default = np.asarray(render(scene, spp=2, seed=4))
+        plain = np.asarray(render(scene, spp=2, seed=4, edges=0))
+        assert np.array_equal(default, plain) != extra

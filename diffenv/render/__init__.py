@@ -69,8 +69,8 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
         edges (int | None): extra sets of spp samples in silhouette pixels (:mod:`.edges`:
             pixels whose footprint spans two surfaces or a surface and the background, found
             from the geometry before any sample is drawn, so still unbiased); None: by the
-            objects' materials with the unbiased estimator and ``jitter``
-            (``edges.material_edge_samples``), else 0.
+            objects' materials and whether the environment has a bright set, with the
+            unbiased estimator and ``jitter`` (``edges.material_edge_samples``), else 0.
 
     Returns:
         mi.TensorXf: [height, width, 3] (numpy.ndarray with ``to_numpy``). Differentiable with
@@ -109,7 +109,8 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
     else:
         lighting, shaders = prepare_lighting(scene), SHADERS
     # ---- silhouette pixels: more samples where the footprint spans two surfaces ---------
-    edge_samples = edge_samples_for(edges, estimator, jitter, scene)
+    bright = lighting is not None and bool(getattr(lighting, "lights", ()))
+    edge_samples = edge_samples_for(edges, estimator, jitter, scene, bright)
     extra = (extra_samples((described, camera, closed_form), scene, view, closed_form,
                            edge_samples) if edge_samples and scene.objects else None)
     # ---- trace and shade each pass's lanes, box filter (.passes) ------------------------

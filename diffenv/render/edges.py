@@ -110,28 +110,37 @@ def extra_samples(key: tuple, scene, camera, closed_form: bool, sets: int) -> Ex
     return tables
 
 
-def edge_samples_for(edges: int | None, estimator: str, jitter: bool, scene) -> int:
-    """Extra samples per spp of silhouette pixels: ``edges`` when given (an integer ≥ 0),
+def edge_samples_for(edges: int | None, estimator: str, jitter: bool, scene,
+                     bright: bool = False) -> int:
+    """Extra sets of spp samples of silhouette pixels: ``edges`` when given (an integer ≥ 0),
     else 0 for the prefiltered preview, ``jitter=False``'s deterministic rays and a scene
     with neither environment nor lights (black: nothing to resolve), and otherwise the
-    largest of its objects' :func:`material_edge_samples`."""
+    largest of its objects' :func:`material_edge_samples` (``bright``: the environment has a
+    bright set, :class:`~diffenv.sampling.bright.BrightSampler`)."""
     if edges is not None:
         return _checks.integer("render()", "edges", edges, 0)
     if estimator != "unbiased" or not jitter or (scene.environment is None
                                                  and not scene.lights):
         return 0
-    return max((material_edge_samples(o.material) for o in scene.objects), default=0)
+    return max((material_edge_samples(o.material, bright) for o in scene.objects), default=0)
 
 
-def material_edge_samples(material) -> int:
-    """:data:`EDGE_SAMPLES` for a surface whose rim differs from the background behind it
-    (diffuse, Phong, a rough conductor of α ≥ ``sampled.NARROW_ALPHA``); 0 for mirrors,
-    glass and narrow conductors, whose rim mirrors what lies beside it, so that their
-    silhouette holds little of the error (about a tenth of it on the α = 0.05 seed sphere,
-    half on the sky-lit orange, a third at α = 0.2: the extra samples paid on those two,
-    not on the first, experiments/estimators.py)."""
+def material_edge_samples(material, bright: bool = False) -> int:
+    """:data:`EDGE_SAMPLES` where a silhouette holds much of the error, else 0.
+
+    * diffuse and Phong surfaces: their rim's shading differs from what lies behind it
+      (the sky-lit orange at 128²: relMSE −37 … −14 % without a sun, −40 … −45 % with one,
+      at 1–64 spp, for ~20 % more time);
+    * rough conductors of α ≥ ``sampled.NARROW_ALPHA`` under an environment with a bright
+      set: the rim catches the sun at grazing angles (α = 0.2 and 0.5: −26 … −58 %); without
+      one the rim mirrors the sky beside the object (−1 … −6 %, not worth the time);
+    * mirrors, glass and narrow lobes: their rim mirrors what lies beside it (a tenth of the
+      α = 0.05 sphere's error is its silhouette).
+
+    Measured with experiments/estimators.py (the study with and without the sun)."""
     if material.kind in ("diffuse", "phong"):
         return EDGE_SAMPLES
-    if material.kind == "rough_mirror" and float(material.alpha) >= NARROW_ALPHA:
+    if (material.kind == "rough_mirror" and float(material.alpha) >= NARROW_ALPHA
+            and bright):
         return EDGE_SAMPLES
     return 0
