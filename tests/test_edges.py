@@ -219,3 +219,18 @@ def test_a_rough_conductor_takes_extra_samples_only_under_a_bright_set(sky):
         default = np.asarray(render(scene, spp=2, seed=4))
         plain = np.asarray(render(scene, spp=2, seed=4, edges=0))
         assert np.array_equal(default, plain) != extra
+
+
+def test_a_fits_renders_take_one_set_per_pixel(sky):
+    """fit's renders (fit.targets.render_view) keep edges=0: bitwise the render without extra
+    samples, where the default render differs at the rim."""
+    import dataclasses as dc
+
+    from diffenv.fit.targets import View, render_view
+    scene = _scene(sky)
+    fields = {f.name: None for f in dc.fields(View)}
+    fields.update(camera=0, light_angle=None, lights=None)
+    view = View(**fields)
+    fitted = np.asarray(render_view(scene, view, spp=2, seed=6))
+    assert np.array_equal(fitted, np.asarray(render(scene, spp=2, seed=6, edges=0)))
+    assert not np.array_equal(fitted, np.asarray(render(scene, spp=2, seed=6)))

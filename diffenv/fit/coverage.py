@@ -118,7 +118,9 @@ def texel_coverage(scene, name: str = "environment", cameras=None, spp: int = 4,
     probing = scene.replace(parameters={name: probe})
     total = mi.Float(0.0)
     for camera in (range(len(scene.cameras)) if cameras is None else cameras):
-        total = total + dr.sum(render(probing, spp=spp, seed=seed, camera=camera).array)
+        # edges=0: the fit's own renders (fit.targets.render_view) take no extra samples
+        total = total + dr.sum(render(probing, spp=spp, seed=seed, camera=camera,
+                                      edges=0).array)
     dr.backward(total)
     grad = np.abs(np.asarray(dr.grad(probe).numpy(), np.float64).reshape(tuple(probe.shape)))
     if grad.ndim >= 3 and grad.shape[-1] in (1, 3) and len(obj.data.shape) != 2:

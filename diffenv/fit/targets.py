@@ -196,8 +196,12 @@ def render_view(scene, view: View, spp: int, seed: int, jitter: bool = True) -> 
 
     Not frozen: a fit's maps are new tensors every iteration, for which Dr.Jit's frozen
     function re-records (its "dry run" of the recording fails) — pure overhead — and a replay
-    after a fit in the same process was seen to crash."""
+    after a fit in the same process was seen to crash. One set of spp samples per pixel
+    (``edges=0``): a fit averages its gradients over iterations, and silhouette pixels'
+    extra sets (:mod:`diffenv.render.edges`) cost 5–80 % more time per iteration in a
+    differentiable render (an evaluation split and a mixing gather and scatter in the AD
+    graph) in development runs of the fit studies."""
     if view.lights is not None:
         scene = scene.replace(lights=view.lights)
     return render(scene, spp=spp, seed=seed, camera=view.camera, light_angle=view.light_angle,
-                  jitter=jitter, freeze=False)
+                  jitter=jitter, freeze=False, edges=0)
