@@ -13,6 +13,10 @@ A Dr.Jit array holds fewer than 2³² entries, and a wavefront's memory grows wi
   pass's per-pixel sums are accumulated in float64 and divided by ``spp`` at the end. The image
   depends on the budget only through float rounding.
 
+Silhouette pixels' extra sets of samples (:class:`ExtraSamples`, :mod:`.edges`) are *virtual
+pixels* after the film's, planned and shaded as further passes of the same kernel, then
+averaged into their film pixels.
+
 The same seed gives the same image (every pass is deterministic). With ``to_numpy`` each pixel
 range is read back to a host array as it completes (for images of more than 2³² values; not
 differentiable); otherwise the ranges are concatenated on the device and gradients reach the
