@@ -109,7 +109,7 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
     else:
         lighting, shaders = prepare_lighting(scene), SHADERS
     # ---- silhouette pixels: more samples where the footprint spans two surfaces ---------
-    bright = lighting is not None and bool(getattr(lighting, "lights", ()))
+    bright = estimator == "unbiased" and lighting is not None and bool(lighting.lights)
     edge_samples = edge_samples_for(edges, estimator, jitter, scene, bright)
     extra = (extra_samples((described, camera, closed_form), scene, view, closed_form,
                            edge_samples) if edge_samples and scene.objects else None)

@@ -197,15 +197,19 @@ def render_passes(radiance, width: int, height: int, spp: int, seed: int,
                 _mix_on_host(image, np.concatenate(
                     [np.asarray(dr.ravel(c)).reshape(-1, 3) for c in sets]), extra)
             return image.reshape(height, width, 3)
-        parts = [dr.ravel(color) for _, color in ranges]
-        flat = parts[0] if len(parts) == 1 else dr.concat(parts)
+        flat = _joined([color for _, color in ranges])
         if extra is not None:
-            flat = _mixed(flat, dr.concat([dr.ravel(c) for c in sets]) if len(sets) > 1
-                          else dr.ravel(sets[0]), extra)
+            flat = _mixed(flat, _joined(sets), extra)
         return mi.TensorXf(flat, shape=(height, width, 3))
     finally:
         if bar is not None:
             bar.close()
+
+
+def _joined(colors: list) -> mi.Float:
+    """The interleaved RGB of consecutive pixel ranges' colours, as one array."""
+    parts = [dr.ravel(color) for color in colors]
+    return parts[0] if len(parts) == 1 else dr.concat(parts)
 
 
 def _mixed(flat: mi.Float, sets: mi.Float, extra: ExtraSamples) -> mi.Float:
