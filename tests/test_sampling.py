@@ -20,7 +20,8 @@ from diffenv.maps import CubeMap, LatLongMap, SphereMap
 from diffenv.maps.cube import cube_direction, cube_face_uv
 from diffenv.sampling import (BrightSampler, EnvironmentSampler, Radiance, bright_sampler,
                               diffuse_unbiased, environment_radiance, environment_sampler, ggx,
-                              mis_weight, qmc, specular_unbiased)
+                              mis_weight, qmc, sky_sampler, specular_unbiased)
+from diffenv.sampling.cache import SKY_RESOLUTION
 
 ALPHA = 1e-3          # false-alarm rate of each statistical test (module docstring)
 SUN = (0.4, 0.6, 0.7)
@@ -315,6 +316,29 @@ def test_environment_samples_follow_pdf_chi2_cube(big_sun):
     # the density a sample reports is the density pdf() gives its direction
     reported, evaluated = np.array(pdf), np.array(sampler.pdf(d))
     assert np.mean(np.abs(reported / evaluated - 1) > 1e-4) < 1e-4
+
+
+def test_sky_technique_pdf_and_samples_chi2(big_sun):
+    """The sky technique (:func:`sky_sampler`) of a rotated lat-long map: the world-frame cube
+    grid of SKY_RESOLUTION² faces whatever the map, no density in the cells whose centre
+    lies in the sun (the one holding the sun's centre among them), a pdf that integrates to 1
+    and that its samples follow (χ² on 2 × 2 bins per cell)."""
+    env = _rotated_latlong(big_sun)
+    sampler = sky_sampler(env)
+    assert sampler is sky_sampler(env)                       # cached with the map's data
+    assert sampler.cells.rows == 6 * SKY_RESOLUTION and sampler._to_world is None
+    # the quadrature's own error (cells cut by its grid), as in the test of the map grids
+    assert _sphere_quadrature(sampler) == pytest.approx(1.0, abs=3e-3)
+    sun = np.asarray(env.to_world) @ (np.asarray(SUN) / np.linalg.norm(SUN))   # world frame
+    assert float(np.array(sampler.pdf(mi.Vector3f(*map(float, sun))))[0]) == 0.0
+    count = 1 << 21
+    d, pdf = sampler.sample(*_uniform_pairs(count, 13))
+    assert np.all(np.array(pdf) > 0)
+    bins = 2 * SKY_RESOLUTION
+    observed = np.bincount(_cube_bins(d, bins), minlength=6 * bins ** 2)
+    probability = _cube_bin_probabilities(sampler, bins)
+    assert probability.sum() == pytest.approx(1.0, abs=1e-5)
+    assert chi2_test(observed, count * probability) > ALPHA
 
 
 def test_environment_samples_follow_pdf_chi2_latlong(big_sun):

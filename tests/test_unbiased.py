@@ -129,23 +129,26 @@ def test_texel_gradients_match_finite_differences(sky, kind):
     sampling tables and the diffuse control variate are built from the map's data, so the
     FD probes re-use the unperturbed map's (a differentiable render never lets them carry a
     gradient; the control variate's mean is known whatever it is): the estimate is then
-    linear in the texels and the two agree to float32 rounding."""
+    linear in the texels and the two agree to float32 rounding. (The rough mirror samples
+    three techniques here: BSDF, bright set and sky.)"""
     base = np.asarray(procedural.bake(
         LatLongMap, (8, 16, 3), procedural.Sky(sun_direction=SUN, sun_angular_radius=20.0)
     ).data)
     material = MATERIALS[kind][0]
     lighting = prepare_sampled_lighting(_scene(LatLongMap(base), material))
     tables = lighting.lights
+    assert (lighting.sky is not None) == (kind == "rough_mirror")
 
     def pixels(tensor):
         import diffenv.render.sampled as sampled
-        originals = sampled.bright_sampler, sampled.sh_control
+        originals = sampled.bright_sampler, sampled.sh_control, sampled.sky_sampler
         sampled.bright_sampler = lambda env: tables[0]
         sampled.sh_control = lambda env, cutoff: lighting.control
+        sampled.sky_sampler = lambda env: lighting.sky
         try:
             image = render(_scene(LatLongMap(tensor), material, size=6), spp=8, seed=4)
         finally:
-            sampled.bright_sampler, sampled.sh_control = originals
+            sampled.bright_sampler, sampled.sh_control, sampled.sky_sampler = originals
         return image[2:4, 2:4, :].array
 
     flat = np.argsort(-base.ravel())
@@ -301,6 +304,25 @@ def test_proxy_scenes_use_bsdf_sampling_only(sky):
     assert prepare_sampled_lighting(scene).lights == ()
     image = np.asarray(render(scene, spp=4))
     assert np.all(np.isfinite(image)) and image.mean() > 0
+
+
+def test_the_sky_technique_is_a_rough_conductors_under_a_sun(sky):
+    """Rough conductors under a map with a bright set sample the sky technique as a third
+    MIS technique (beside BSDF and bright set); diffuse surfaces, a sunless map and a proxy
+    do not (render.sampled's docstring: what it gained and cost in each case)."""
+    conductor = prepare_sampled_lighting(_scene(sky, MATERIALS["rough_mirror"][0]))
+    assert conductor.sky is not None and len(conductor.lights) == 1
+    assert conductor.conductor_lights() == conductor.lights + (conductor.sky,)
+    diffuse = prepare_sampled_lighting(_scene(sky, MATERIALS["diffuse"][0]))
+    assert diffuse.sky is None and diffuse.conductor_lights() == diffuse.lights
+    sunless = procedural.bake(LatLongMap, (32, 64, 3),
+                              procedural.Sky(sun_direction=SUN, sun_radiance=0.0))
+    bare = prepare_sampled_lighting(_scene(sunless, MATERIALS["rough_mirror"][0]))
+    assert bare.lights == () and bare.sky is None
+    proxied = _scene(sky, MATERIALS["rough_mirror"][0])
+    from diffenv.maps.proxy import Proxy
+    proxied.environment_proxy = Proxy("sphere", radius=50.0, center=(0.0, 0.0, 0.0))
+    assert prepare_sampled_lighting(proxied).sky is None
 
 
 # ------------------------------------------------------------------------------------------

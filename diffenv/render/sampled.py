@@ -3,7 +3,15 @@
 The shading functions of :mod:`.shade` with the prefiltered lookups replaced by the Monte
 Carlo estimators of :mod:`diffenv.sampling.estimator`: every lane (one camera sample) takes
 ``splits`` BSDF samples and up to as many samples of the environment's bright set
-(:class:`~diffenv.sampling.bright.BrightSampler`), combined by MIS. A convex object under
+(:class:`~diffenv.sampling.bright.BrightSampler`), combined by MIS. Rough conductors under
+an environment with a bright set also sample the *sky technique*
+(:func:`~diffenv.sampling.cache.sky_sampler`: the map without its sun, on coarse cells):
+a GGX lobe's tails reach the sky's bright half across its horizon, where BSDF samples land
+rarely and with large weights (at equal time the α 0.05 and α 0.2 spheres under the seed sky
+were 1.3–1.6× and 1.4–2.5× more efficient at 1–16 spp with it, α 0.5 0.95–1.3×; without a
+sun the conductor pays no light technique at all, and adding this one cost more than it
+saved at 1–4 spp, so it is left out there; diffuse surfaces gained nothing over their
+control variate: 0.7×). A convex object under
 a distant environment needs no ray beyond the camera ray, so a shading sample costs two
 environment lookups. The uniform numbers are the lanes' scrambled Sobol sequences
 (:class:`~diffenv.sampling.qmc.PixelSequence`).
@@ -33,7 +41,8 @@ import mitsuba as mi
 
 from ..maps.base import EnvironmentMap
 from ..sampling import qmc
-from ..sampling.cache import bright_sampler, environment_radiance, sh_control
+from ..sampling.cache import bright_sampler, environment_radiance, sh_control, sky_sampler
+from ..sampling.environment import EnvironmentSampler
 from ..sampling.control import ShControl
 from ..sampling.estimator import diffuse_unbiased, specular_unbiased
 from ..sampling.texels import Radiance
@@ -53,10 +62,11 @@ DEFAULT_SPLITS = None
 #: the variance is, and splitting it is cheaper than more camera rays; wider lobes gain less.
 NARROW_ALPHA = 0.1
 CONDUCTOR_SPLITS = (4, 2)       # (α < NARROW_ALPHA, otherwise)
-#: Bright-set samples per camera sample of a rough conductor (at most its splits). Half as
-#: many on narrow lobes (which meet the sun in few pixels) cost more error than they saved
-#: time at 1–4 spp, so each BSDF sample has one.
-CONDUCTOR_LIGHT_SAMPLES = CONDUCTOR_SPLITS
+#: Samples of each light technique (the bright set, the sky) per camera sample of a rough
+#: conductor (at most its splits). With the sky technique two of each pay on narrow lobes
+#: too (4 of each cost more time than they saved); one of each cost more error than it saved
+#: time on the α 0.2 and α 0.5 spheres.
+CONDUCTOR_LIGHT_SAMPLES = (2, 2)
 #: A diffuse surface's error is mostly its pixel footprint (bump detail, silhouettes), which
 #: only more camera samples reduce.
 DIFFUSE_SPLITS = 1
@@ -72,6 +82,11 @@ class SampledLighting:
     lights: tuple
     splits: int | None = DEFAULT_SPLITS
     control: ShControl | None = None       # diffuse surfaces' control variate, or None
+    sky: EnvironmentSampler | None = None  # rough conductors' sky technique, or None
+
+    def conductor_lights(self) -> tuple:
+        """The light techniques of a rough conductor: ``lights`` and the sky technique."""
+        return self.lights if self.sky is None else self.lights + (self.sky,)
 
 
 def splits_for(lighting: SampledLighting, group: Group, conductor: bool) -> tuple[int, int]:
@@ -118,14 +133,17 @@ def prepare_sampled_lighting(scene: Scene, splits: int | None = DEFAULT_SPLITS
                 for o in scene.objects)
     if scene.environment is None or not needs:
         return None
-    lights, control = (), None
+    lights, control, sky = (), None, None
     if scene.environment_proxy is None:
         source = _TABLE_SOURCE.get() or scene.environment
         bright = bright_sampler(source)
         lights = (bright,) if bright.count else ()
         if any(lit_by_environment(o.material) for o in scene.objects):
             control = sh_control(source, bright.cutoff)
-    return SampledLighting(environment_radiance(scene.environment), lights, splits, control)
+        if bright.count and any(o.material.kind == "rough_mirror" for o in scene.objects):
+            sky = sky_sampler(source)
+    return SampledLighting(environment_radiance(scene.environment), lights, splits, control,
+                           sky)
 
 
 def _pairs(surface: Surface, splits: int):
@@ -187,9 +205,9 @@ def shade_rough_mirror_unbiased(surface: Surface, group: Group, reflected: mi.Co
     alpha = group.per_lane(lambda m: float(m.alpha), mi.Float)
     reflectance = group.per_lane(lambda m: tuple(m.color), mi.Color3f)
     splits, light_samples = splits_for(surface.lighting, group, conductor=True)
-    return specular_unbiased(_lookup(surface), surface.lighting.lights, surface.n, -surface.d,
-                             alpha, reflectance, _pairs(surface, splits), group.mask,
-                             splits, visible=_visibility(surface, group),
+    return specular_unbiased(_lookup(surface), surface.lighting.conductor_lights(), surface.n,
+                             -surface.d, alpha, reflectance, _pairs(surface, splits),
+                             group.mask, splits, visible=_visibility(surface, group),
                              loop=symbolic_code_allowed(), light_samples=light_samples)
 
 

@@ -5,8 +5,9 @@ The renderer's ``estimator="unbiased"`` (:mod:`diffenv.render.sampled`) shades r
 
     radiance = environment_radiance(env)          # env.lookup, faster for cube maps
     bright = bright_sampler(env)                  # the sun's own distribution (cached)
+    sky = sky_sampler(env)                        # the sky without the sun, coarse cells
     sequence = qmc.PixelSequence(pixel, sample, spp, seed)
-    rgb = specular_unbiased(radiance, (bright,), n, v, alpha, colour, sequence.pair)
+    rgb = specular_unbiased(radiance, (bright, sky), n, v, alpha, colour, sequence.pair)
     rgb = diffuse_unbiased(radiance, (bright,), n_facing, albedo, sequence.pair)
 
 A convex object under a distant environment needs no ray beyond the camera ray, so a
@@ -24,13 +25,13 @@ estimators); :mod:`.cache` (one sampler per map data).
 
 from . import ggx, qmc
 from .bright import BrightSampler
-from .cache import bright_sampler, clear_sampler_cache, environment_radiance
+from .cache import bright_sampler, clear_sampler_cache, environment_radiance, sky_sampler
 from .environment import EnvironmentSampler, environment_sampler
 from .estimator import (Conductor, Lambert, diffuse_unbiased, estimate, mis_weight,
                         specular_unbiased)
 from .texels import Radiance
 
-__all__ = ["qmc", "ggx", "BrightSampler", "bright_sampler", "EnvironmentSampler",
+__all__ = ["qmc", "ggx", "BrightSampler", "bright_sampler", "sky_sampler", "EnvironmentSampler",
            "environment_sampler", "environment_radiance", "clear_sampler_cache", "Radiance",
            "Conductor", "Lambert", "estimate", "specular_unbiased", "diffuse_unbiased",
            "mis_weight"]

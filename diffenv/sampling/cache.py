@@ -17,11 +17,14 @@ import mitsuba as mi
 
 from ..maps.base import EnvironmentMap
 
-__all__ = ["CACHE_SIZE", "cached", "clear_sampler_cache", "bright_sampler", "sh_control",
-           "environment_radiance"]
+__all__ = ["CACHE_SIZE", "SKY_RESOLUTION", "cached", "clear_sampler_cache", "bright_sampler",
+           "sky_sampler", "sh_control", "environment_radiance"]
 
 #: Samplers kept (least recently used dropped first).
 CACHE_SIZE = 8
+#: Face resolution of the sky technique's cells (:func:`sky_sampler`): ~5.6° cells, what a
+#: sky's large-scale variation (its horizon, the gradient to the zenith) needs.
+SKY_RESOLUTION = 16
 
 _CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
 
@@ -62,6 +65,19 @@ def bright_sampler(env: EnvironmentMap, threshold: float | None = None):
     """The cached :class:`~.bright.BrightSampler` of ``env`` (default threshold)."""
     from .bright import BRIGHT_THRESHOLD, BrightSampler
     return cached(BrightSampler, env, BRIGHT_THRESHOLD if threshold is None else threshold)
+
+
+def sky_sampler(env: EnvironmentMap):
+    """The cached *sky technique* of ``env``: an
+    :class:`~.environment.EnvironmentSampler` over the world-frame cube grid of
+    :data:`SKY_RESOLUTION`² faces, each cell weighted by the lookup at its centre, that never
+    draws the sun's cells (``sun_fraction`` 0: the bright sampler covers them). A coarse
+    density is all it needs to be: it is one of the techniques MIS combines
+    (:mod:`.estimator`), so any density that agrees with its own samples leaves the
+    estimate unbiased, and its job is the sky's large-scale structure, which a GGX lobe's
+    tails reach and BSDF sampling rarely visits."""
+    from .environment import SUN_THRESHOLD, EnvironmentSampler
+    return cached(EnvironmentSampler, env, 0.0, SUN_THRESHOLD, 1, SKY_RESOLUTION, False)
 
 
 def sh_control(env: EnvironmentMap, cutoff: float | None):

@@ -81,10 +81,15 @@ class _Cells:
     """
 
     def centres(self) -> mi.Vector3f:
-        """The direction of the centre of every cell, in storage order."""
+        """The direction of the centre of every cell, in storage order, evaluated: the
+        grid's sizes are literals of this small kernel only, so the samplers' lookups at the
+        centres (the map's filtered lookup, a large kernel) compile once for every grid of a
+        map (the bright set's and the sky technique's)."""
         index = dr.arange(mi.UInt32, self.rows * self.cols)
         row = index // self.cols
-        return self.direction(row, index - row * self.cols, mi.Float(0.5), mi.Float(0.5))[0]
+        centres = self.direction(row, index - row * self.cols, mi.Float(0.5), mi.Float(0.5))[0]
+        dr.eval(centres)
+        return centres
 
     def max_radius(self) -> float:
         """An upper bound (radians) on the angle between a cell's centre and its points."""
@@ -98,6 +103,7 @@ class _CubeCells(_Cells):
         self.n = resolution
         self.rows, self.cols = 6 * resolution, resolution
         self.solid_angles = cube_texel_solid_angles(resolution)
+        dr.eval(self.solid_angles)      # as the centres: no grid literal in the lookups
 
     def max_radius(self) -> float:
         # A cell spans at most 2/N in tan-space at a face's centre: an angle below 2/N, and
@@ -200,18 +206,22 @@ def luminance(radiance: mi.Color3f) -> mi.Float:
     return dr.maximum(sum(w * channel for w, channel in zip(LUMINANCE, radiance)), 0)
 
 
-def grid_cells(env: EnvironmentMap, k: int, cube_resolution: int) -> _Cells:
-    """The cell grid of ``env``: its own texels cut k × k for a cube or lat-long map, else
-    the cells of a cube of ``cube_resolution``² faces (k × k each) in the world frame."""
-    if isinstance(env, LatLongMap):
+def grid_cells(env: EnvironmentMap, k: int, cube_resolution: int,
+               native: bool = True) -> _Cells:
+    """The cell grid of ``env``: its own texels cut k × k for a cube or lat-long map (with
+    ``native``), else the cells of a cube of ``cube_resolution``² faces (k × k each) in the
+    world frame."""
+    if native and isinstance(env, LatLongMap):
         return _LatLongCells(env.shape[0], env.shape[1], k)
-    return _CubeCells(k * (env.shape[1] if isinstance(env, CubeMap) else cube_resolution))
+    return _CubeCells(k * (env.shape[1] if native and isinstance(env, CubeMap)
+                           else cube_resolution))
 
 
-def map_rotation(env: EnvironmentMap) -> np.ndarray | None:
+def map_rotation(env: EnvironmentMap, native: bool = True) -> np.ndarray | None:
     """The map-to-world rotation of a native (cube or lat-long) grid, None if identity or
-    for the world-frame cube grid of any other map."""
-    if isinstance(env, (CubeMap, LatLongMap)) and not np.array_equal(env.to_world, np.eye(3)):
+    for the world-frame cube grid of any other map (or of any map, without ``native``)."""
+    if native and isinstance(env, (CubeMap, LatLongMap)) and \
+            not np.array_equal(env.to_world, np.eye(3)):
         return env.to_world
     return None
 
@@ -239,7 +249,10 @@ class EnvironmentSampler:
         subdivision (int): k ≥ 1: each texel's footprint is cut into k × k cells, each
             weighted by the filtered lookup at its centre (module docstring).
         cube_resolution (int): face resolution of the cube grid of a map other than a cube
-            or a lat-long map.
+            or a lat-long map (of every map without ``native_grid``).
+        native_grid (bool): a cube or lat-long map's own texels (True), or the world-frame
+            cube grid of ``cube_resolution`` whatever the map (False: a coarse density, the
+            sky technique of :func:`diffenv.sampling.cache.sky_sampler`).
 
     Raises:
         TypeError: ``env`` is not an EnvironmentMap. ValueError: a bad option.
@@ -251,7 +264,7 @@ class EnvironmentSampler:
 
     def __init__(self, env: EnvironmentMap, sun_fraction: float | None = SUN_FRACTION,
                  sun_threshold: float = SUN_THRESHOLD, subdivision: int = SUBDIVISION,
-                 cube_resolution: int = CUBE_RESOLUTION):
+                 cube_resolution: int = CUBE_RESOLUTION, native_grid: bool = True):
         owner = "EnvironmentSampler()"
         if not isinstance(env, EnvironmentMap):
             raise TypeError(f"{owner}: env must be an EnvironmentMap, got {type(env).__name__}")
@@ -262,8 +275,9 @@ class EnvironmentSampler:
         k = _checks.count(owner, "subdivision", subdivision)
         cube_resolution = _checks.count(owner, "cube_resolution", cube_resolution)
 
-        self.cells = grid_cells(env, k, cube_resolution)
-        self._to_world = map_rotation(env)
+        native_grid = bool(native_grid)
+        self.cells = grid_cells(env, k, cube_resolution, native_grid)
+        self._to_world = map_rotation(env, native_grid)
         self._to_local = None if self._to_world is None else self._to_world.T
         with dr.suspend_grad():
             radiance = env.lookup(self._world(self.cells.centres()), assume_unit=True)
@@ -273,6 +287,9 @@ class EnvironmentSampler:
         """The two cumulative sums (sun block, then sky block) from the cells' luminance."""
         count = self.count = self.cells.rows * self.cells.cols
         weight = radiance * self.cells.solid_angles
+        # both now: the sum below evaluates only the weights, and the sun test would trace
+        # the map's lookup at every cell again (a second kernel, compiled for nothing)
+        dr.eval(radiance, weight)
         sun = radiance > self.sun_threshold * (dr.sum(weight) * (1.0 / (4 * math.pi)))
         index = dr.arange(mi.UInt32, 2 * count)
         second = index >= count
@@ -374,12 +391,13 @@ class EnvironmentSampler:
 
 def environment_sampler(env: EnvironmentMap, sun_fraction: float | None = SUN_FRACTION,
                         sun_threshold: float = SUN_THRESHOLD, subdivision: int = SUBDIVISION,
-                        cube_resolution: int = CUBE_RESOLUTION) -> EnvironmentSampler:
+                        cube_resolution: int = CUBE_RESOLUTION,
+                        native_grid: bool = True) -> EnvironmentSampler:
     """An :class:`EnvironmentSampler` of ``env``, reused while ``env.data`` is unchanged
     (:func:`diffenv.sampling.cache.cached`)."""
     from .cache import cached
     return cached(EnvironmentSampler, env, sun_fraction, sun_threshold, subdivision,
-                  cube_resolution)
+                  cube_resolution, bool(native_grid))
 
 
 __all__ = ["EnvironmentSampler", "environment_sampler", "grid_cells", "map_rotation", "luminance",
