@@ -99,6 +99,8 @@ def splits_for(lighting: SampledLighting, group: Group, conductor: bool) -> tupl
     if not conductor:
         return DIFFUSE_SPLITS, DIFFUSE_SPLITS
     narrow = 0 if min(float(o.material.alpha) for o in group.objects) < NARROW_ALPHA else 1
+    if not lighting.conductor_lights():      # BSDF sampling alone: one loop, no light count
+        return CONDUCTOR_SPLITS[narrow], CONDUCTOR_SPLITS[narrow]
     return CONDUCTOR_SPLITS[narrow], CONDUCTOR_LIGHT_SAMPLES[narrow]
 
 
