@@ -64,8 +64,8 @@ NARROW_ALPHA = 0.1
 CONDUCTOR_SPLITS = (4, 2)       # (α < NARROW_ALPHA, otherwise)
 #: Samples of each light technique (the bright set, the sky) per camera sample of a rough
 #: conductor (at most its splits). With the sky technique two of each pay on narrow lobes
-#: too (4 of each cost more time than they saved); one of each cost more error than it saved
-#: time on the α 0.2 and α 0.5 spheres.
+#: too (4 of each, tried with a full-resolution sky grid, cost 3.7× the time for 40 % less
+#: error); one of each cost more error than it saved time on the α 0.2 and α 0.5 spheres.
 CONDUCTOR_LIGHT_SAMPLES = (2, 2)
 #: A diffuse surface's error is mostly its pixel footprint (bump detail, silhouettes), which
 #: only more camera samples reduce.
