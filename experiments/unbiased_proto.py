@@ -1,7 +1,7 @@
 """What each ingredient of the unbiased estimator buys: relMSE and warm time, one at a time.
 
     python -m experiments.unbiased_proto [--size 128] [--reference-spp 32768] [--seeds 3]
-        [--repeats 5] [--spp 16 64] [--scenes NAME ...] [--variants INDEX ...]
+        [--repeats 5] [--spp 16 64] [--scenes NAME ...] [--variants INDEX ...] [--name STEM]
 
 Scenes: glossy_sphere_a005, glossy_sphere_a02 and orange_sky under the seed sky (sun 2·10⁴), prepared as in
 :mod:`experiments.estimators` (so the cached reference, Mitsuba ``independent`` in two halves,
@@ -15,8 +15,10 @@ shading's uniform numbers, freezing); the sampling and estimator code is the lib
   TEA random numbers: the path tracer's own estimator;
 * *whole map, Sobol*: the same on the scrambled Sobol points;
 * *bright set, random*: the default's techniques on independent random numbers;
-* *+ sky technique*: a third sample per shading sample from the sky (the whole map without
-  its bright set, texel cells);
+* *no sky technique*: rough conductors without the default's third technique (the sky
+  without its sun on 16² cells per face, :func:`~diffenv.sampling.cache.sky_sampler`) and
+  with one bright-set sample per BSDF sample on narrow lobes: the former default;
+* *sky technique on texel cells*: the sky technique on the map's own texels instead;
 * *no splitting / splitting ×2 / ×4*: one, two or four shading samples (each a BSDF and a
   bright-set sample) per camera sample for every material (the default chooses per
   material: 4 for rough conductors with α < 0.1, 2 for wider lobes, 1 for diffuse);
@@ -26,13 +28,14 @@ shading's uniform numbers, freezing); the sampling and estimator code is the lib
 * *map's own lookup* (instead of the bordered cube faces); *not frozen*; *plain masks*: every
   lane runs every object's shading (no symbolic conditional, :mod:`diffenv.render.conditional`).
 
-Writes ``unbiased_proto.md`` atomically.
+Writes ``<name>.md`` (default ``unbiased_proto.md``) atomically.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -43,13 +46,14 @@ from diffenv.render.conditional import plain_shading
 from diffenv.compare import reference_halves
 from diffenv.render import frozen, render, sampled
 from diffenv.render.camera import tea_uniform_pair
-from diffenv.sampling import BrightSampler, bright_sampler, environment_sampler
+from diffenv.sampling import BrightSampler, environment_sampler
 from diffenv.sampling.bright import BRIGHT_THRESHOLD
 from diffenv.sampling.cache import cached
 from diffenv.sampling.environment import SUN_THRESHOLD
 from diffenv.sampling.qmc import opaque_seed
 
 from ._common import RESULTS, provenance, write_text
+from .estimators import SCENES as ALL_SCENES
 from .estimators import (add_clock_options, apply_clock_options, prepared_scene, relmse,
                           warm_time)
 
@@ -69,8 +73,9 @@ def _random_pairs(surface, splits):
 
 @contextlib.contextmanager
 def variant(lights=None, splits=None, random=False, own_lookup=False, unfrozen=False,
-            plain=False, narrow_light_samples=None):
-    """Render with one ingredient changed (module docstring); restores everything after."""
+            plain=False, narrow_light_samples=None, sky="default"):
+    """Render with one ingredient changed (module docstring); restores everything after.
+    ``sky``: the default's sky technique, None (none) or ``sky(env)`` (another sampler)."""
     original = (render_module.prepare_sampled_lighting, sampled._pairs,
                 render_module.frozen_render, sampled.CONDUCTOR_LIGHT_SAMPLES)
 
@@ -83,7 +88,11 @@ def variant(lights=None, splits=None, random=False, own_lookup=False, unfrozen=F
         if own_lookup:     # one callable per map: the frozen render's plan stays the same
             env = scene.environment
             radiance = own.setdefault(id(env), lambda d, a: env.lookup(d, a, assume_unit=True))
-        return sampled.SampledLighting(radiance, chosen, splits)
+        chosen_sky = default.sky if sky == "default" or default.sky is None else (
+            None if sky is None else sky(scene.environment))
+        # everything else (the diffuse control variate) as the default prepares it
+        return dataclasses.replace(default, radiance=radiance, lights=chosen, splits=splits,
+                                   sky=chosen_sky)
     render_module.prepare_sampled_lighting = prepare
     if random:
         sampled._pairs = _random_pairs
@@ -107,8 +116,8 @@ def _whole_map(env):
     return (environment_sampler(env),)
 
 
-def _with_sky(env):
-    return (bright_sampler(env), environment_sampler(env, 0.0, SUN_THRESHOLD, 1))
+def _texel_sky(env):
+    return environment_sampler(env, 0.0, SUN_THRESHOLD, 1)
 
 
 def _coarse_bright(env):
@@ -118,11 +127,12 @@ def _coarse_bright(env):
 #: (label, options of :func:`variant`); samplers come from the library's cache, so no
 #: variant rebuilds one per render.
 VARIANTS = (
-    ("default (bright set + BSDF, Sobol, frozen)", {}),
+    ("default (bright set, sky + BSDF, Sobol, frozen)", {}),
     ("whole map, random", {"lights": _whole_map, "random": True}),
     ("whole map, Sobol", {"lights": _whole_map}),
     ("bright set, random", {"random": True}),
-    ("+ sky technique", {"lights": _with_sky}),
+    ("no sky technique (the former default)", {"sky": None, "narrow_light_samples": 4}),
+    ("sky technique on texel cells", {"sky": _texel_sky}),
     ("no splitting", {"splits": 1}),
     ("splitting ×2", {"splits": 2}),
     ("splitting ×4", {"splits": 4}),
@@ -201,7 +211,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--spp", type=int, nargs="+", default=[16, 64])
-    parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
+    parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=ALL_SCENES)
+    parser.add_argument("--name", default="unbiased_proto", help="results file stem")
     parser.add_argument("--variants", type=int, nargs="+", default=None,
                         help="indices into the table of variants (0, the default, is always "
                              "measured: the ratios are against it)")
@@ -215,7 +226,7 @@ def main(argv=None) -> int:
             + markdown(rows, args))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    write_text(out / "unbiased_proto.md", text)
+    write_text(out / f"{args.name}.md", text)
     print(text)
     return 0
 

@@ -7,11 +7,12 @@ Carlo estimators of :mod:`diffenv.sampling.estimator`: every lane (one camera sa
 an environment with a bright set also sample the *sky technique*
 (:func:`~diffenv.sampling.cache.sky_sampler`: the map without its sun, on coarse cells):
 a GGX lobe's tails reach the sky's bright half across its horizon, where BSDF samples land
-rarely and with large weights (at equal time the α 0.05 and α 0.2 spheres under the seed sky
-were 1.3–1.6× and 1.4–2.5× more efficient at 1–16 spp with it, α 0.5 0.95–1.3×; without a
-sun the conductor pays no light technique at all, and adding this one cost more than it
-saved at 1–4 spp, so it is left out there; diffuse surfaces gained nothing over their
-control variate: 0.7×). A convex object under
+rarely and with large weights (the α 0.05, 0.2 and 0.5 spheres under the seed sky were
+1.4–1.6×, 1.3–2.5× and 0.94–1.4× as efficient at 1–16 spp with it,
+experiments/unbiased_proto.py; without a sun the conductor pays no light technique at all,
+and adding this one cost more than it saved at 1–4 spp, so it is left out there; diffuse
+surfaces gained nothing over their control variate: docs/conventions.md §7). A convex
+object under
 a distant environment needs no ray beyond the camera ray, so a shading sample costs two
 environment lookups. The uniform numbers are the lanes' scrambled Sobol sequences
 (:class:`~diffenv.sampling.qmc.PixelSequence`).
@@ -42,8 +43,8 @@ import mitsuba as mi
 from ..maps.base import EnvironmentMap
 from ..sampling import qmc
 from ..sampling.cache import bright_sampler, environment_radiance, sh_control, sky_sampler
-from ..sampling.environment import EnvironmentSampler
 from ..sampling.control import ShControl
+from ..sampling.environment import EnvironmentSampler
 from ..sampling.estimator import diffuse_unbiased, specular_unbiased
 from ..sampling.texels import Radiance
 from ..scene import Scene, lit_by_environment
