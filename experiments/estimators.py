@@ -30,8 +30,8 @@ that the resampling's blur stays below the reference's noise.
   Slope: least squares of log relMSE on log spp over diffenv's 1–256 spp.
 * Start-up (``--no-startup`` skips it, ``--startup-only`` runs it alone): the first render
   (16 spp) in a fresh process with an empty kernel cache, preprocessing (sampler build or
-  prefilter), tracing and compilation included; and the preprocessing alone, warm, for a new
-  map of the same size.
+  prefilter), tracing and compilation included, the median of ``--startup-runs`` processes
+  taken in turns; and the preprocessing alone, warm, for a new map of the same size.
 
 ``--threads 1 --clock process`` times both renderers single-threaded in this process's CPU
 time, which other programs on a shared machine do not inflate (the wall-clock default is
@@ -262,20 +262,31 @@ print(time.perf_counter() - start)
 
 
 def startup(args) -> list[dict]:
-    rows = []
-    for name in SCENES[:3]:
-        path = Path(__file__).resolve().parent.parent / "scenes" / f"{name}.toml"
-        for estimator in ESTIMATORS:
+    """First calls in fresh processes with empty kernel caches, ``--startup-runs`` of each
+    (scene, estimator), taken in turns (run 1 of every case, then run 2, ...): this
+    machine's speed drifts within minutes, and a case's runs should not all fall into one
+    slow stretch."""
+    cases = [(name, estimator) for name in SCENES[:3] for estimator in ESTIMATORS]
+    colds = {case: [] for case in cases}
+    for run in range(args.startup_runs):
+        for name, estimator in cases:
+            path = Path(__file__).resolve().parent.parent / "scenes" / f"{name}.toml"
             with tempfile.TemporaryDirectory() as home:
                 env = dict(os.environ, HOME=home, DIFFENV_BACKEND=mi.variant().split("_")[0])
                 out = subprocess.run([sys.executable, "-c", _COLD, str(path), str(args.size),
                                       estimator], capture_output=True, text=True, env=env,
                                      timeout=900, check=True)
-            cold = float(out.stdout.strip().splitlines()[-1])
-            rows.append({"scene": name, "estimator": estimator, "cold_first_s": cold,
-                         "preprocess_s": preprocessing_time(name, estimator, args.size)})
-            print(f"[estimators] start-up {name} {estimator}: first call {cold:.3f} s, "
-                  f"preprocessing {rows[-1]['preprocess_s']:.3f} s", flush=True)
+            colds[name, estimator].append(float(out.stdout.strip().splitlines()[-1]))
+            print(f"[estimators] start-up {name} {estimator}, run {run + 1}: first call "
+                  f"{colds[name, estimator][-1]:.3f} s", flush=True)
+    rows = []
+    for name, estimator in cases:
+        runs = colds[name, estimator]
+        rows.append({"scene": name, "estimator": estimator,
+                     "cold_first_s": statistics.median(runs), "cold_runs_s": runs,
+                     "preprocess_s": preprocessing_time(name, estimator, args.size)})
+        print(f"[estimators] start-up {name} {estimator}: preprocessing "
+              f"{rows[-1]['preprocess_s']:.3f} s", flush=True)
     return rows
 
 
@@ -342,10 +353,17 @@ def markdown(cases: list, starts: list, args) -> str:
                   ", ".join(f"{p['spp']}: {p['relmse']:.2e} / {p['time_s']:.4f} s"
                             for p in curve) + ".", ""]
     if starts:
+        runs = len(starts[0]["cold_runs_s"])
         lines += ["### Start-up (6×64² cube)", "",
-                  "| scene | estimator | first call, fresh process (s) | preprocessing, warm (s) |",
-                  "|---|---|---:|---:|"]
+                  f"First call: `render(scene, spp=16)` of the {args.size}² image in a fresh "
+                  f"process with an empty kernel cache (compilation included), the median of "
+                  f"{runs} processes per row, taken in turns across the rows; preprocessing: "
+                  f"what a render of a *new* map builds, its kernels compiled (best of 2).", "",
+                  "| scene | estimator | first call, fresh process (s): median | "
+                  "min – max | preprocessing, warm (s) |",
+                  "|---|---|---:|---:|---:|"]
         lines += [f"| {r['scene']} | {r['estimator']} | {r['cold_first_s']:.3f} | "
+                  f"{min(r['cold_runs_s']):.3f} – {max(r['cold_runs_s']):.3f} | "
                   f"{r['preprocess_s']:.3f} |" for r in starts]
     return "\n".join(lines) + "\n"
 
@@ -362,6 +380,8 @@ def main(argv=None) -> int:
     parser.add_argument("--without-seed-sky", action="store_true",
                         help="only the --sun-radiances variants, not the seed sky itself")
     parser.add_argument("--no-startup", action="store_true")
+    parser.add_argument("--startup-runs", type=int, default=3,
+                        help="fresh processes per start-up row (their median is reported)")
     parser.add_argument("--startup-only", action="store_true",
                         help="only the start-up step (first call in a fresh process, and the "
                              "preprocessing of a new map)")

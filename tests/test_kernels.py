@@ -181,3 +181,29 @@ def test08_new_texels_reuse_the_compiled_kernels():
         perturbed = sunny * (1 + 0.05 * rng.standard_normal(sunny.shape)).astype(np.float32)
         fresh = compiled(np.maximum(perturbed, 0))
         assert not fresh, f"{len(fresh)} kernels compiled anew for new texels"
+
+
+def test09_a_first_render_builds_its_light_tables_with_few_kernels():
+    """Start-up is mostly compilation (every kernel, however small, costs milliseconds of LLVM
+    time): the bright set's and the sky technique's tables are built on the host from one
+    array of cell luminances, and their lookups share a kernel. A first unbiased render of a
+    rough mirror under a sunny cube map and a sunny lat-long map runs at most 16 distinct
+    kernels (14 and 13 now; with the tables built by Dr.Jit reductions, scans and scatters
+    it was 34, whatever the map's data)."""
+    from diffenv import procedural
+    from diffenv.maps import CubeMap
+    from diffenv.sampling import clear_sampler_cache
+    sunny = np.full((8, 16, 3), 0.5, np.float32)
+    sunny[2, 3] = 1e4
+    scene = _scene("rough_mirror")
+    for environment in (procedural.bake(CubeMap, (6, 16, 16, 3), procedural.Sky()),
+                        _env(sunny)):
+        clear_sampler_cache()
+        scene.environment = environment
+        dr.eval()
+        dr.kernel_history_clear()
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            dr.eval(render(scene, spp=2, freeze=False))
+            history = dr.kernel_history([dr.KernelType.JIT])
+        kernels = {k["hash"] for k in history}
+        assert len(kernels) <= 16, f"{type(environment).__name__}: {len(kernels)} kernels"

@@ -22,6 +22,8 @@ from diffenv.sampling import (BrightSampler, EnvironmentSampler, Radiance, brigh
                               diffuse_unbiased, environment_radiance, environment_sampler, ggx,
                               mis_weight, qmc, sky_sampler, specular_unbiased)
 from diffenv.sampling.cache import SKY_RESOLUTION
+from diffenv.sampling.environment import SUN_THRESHOLD
+from diffenv.sampling.sky import SkySampler
 
 ALPHA = 1e-3          # false-alarm rate of each statistical test (module docstring)
 SUN = (0.4, 0.6, 0.7)
@@ -326,7 +328,14 @@ def test_sky_technique_pdf_and_samples_chi2(big_sun):
     env = _rotated_latlong(big_sun)
     sampler = sky_sampler(env)
     assert sampler is sky_sampler(env)                       # cached with the map's data
-    assert sampler.cells.rows == 6 * SKY_RESOLUTION and sampler._to_world is None
+    assert isinstance(sampler, SkySampler) and sampler.cells.rows == 6 * SKY_RESOLUTION
+    # the general sampler's distribution with sun_fraction 0 on the same world-frame grid,
+    # up to float32 rounding (the two store the same pmf: float64 sums, float32 tables)
+    general = EnvironmentSampler(env, 0.0, SUN_THRESHOLD, 1, SKY_RESOLUTION, False)
+    probe = mi.Vector3f(*np.random.default_rng(3).normal(size=(3, 4096)).astype(np.float32))
+    probe = dr.normalize(probe)
+    assert np.allclose(np.array(sampler.pdf(probe)), np.array(general.pdf(probe)),
+                       rtol=1e-5, atol=0)
     # the quadrature's own error (cells cut by its grid), as in the test of the map grids
     assert _sphere_quadrature(sampler) == pytest.approx(1.0, abs=3e-3)
     sun = np.asarray(env.to_world) @ (np.asarray(SUN) / np.linalg.norm(SUN))   # world frame

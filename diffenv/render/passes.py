@@ -217,14 +217,17 @@ def _mixed(flat: mi.Float, sets: mi.Float, extra: ExtraSamples) -> mi.Float:
     to the mean of its own and its extra sets' means (``sets``, interleaved, edge-major:
     equal sample counts, equal weights); differentiable in both."""
     added = dr.zeros(mi.Float, dr.width(flat))
-    edge = dr.arange(mi.UInt32, extra.count)
-    for channel in range(3):
-        index = extra.edges * 3 + channel
-        own = dr.gather(mi.Float, flat, index)
-        total = own
-        for j in range(extra.sets):     # a new array each time: += would change own too
-            total = total + dr.gather(mi.Float, sets, (edge * extra.sets + j) * 3 + channel)
-        dr.scatter_add(added, total * (1.0 / (1 + extra.sets)) - own, index)
+    # one lane per edge pixel and channel (not a loop over channels: a third of the code to
+    # compile on a first render)
+    lane = dr.arange(mi.UInt32, 3 * extra.count)
+    edge = lane // 3
+    channel = lane - edge * 3
+    index = dr.gather(mi.UInt32, extra.edges, edge) * 3 + channel
+    own = dr.gather(mi.Float, flat, index)
+    total = own
+    for j in range(extra.sets):     # a new array each time: += would change own too
+        total = total + dr.gather(mi.Float, sets, (edge * extra.sets + j) * 3 + channel)
+    dr.scatter_add(added, total * (1.0 / (1 + extra.sets)) - own, index)
     return flat + added
 
 

@@ -5,7 +5,7 @@ Carlo estimators of :mod:`diffenv.sampling.estimator`: every lane (one camera sa
 ``splits`` BSDF samples and up to as many samples of the environment's bright set
 (:class:`~diffenv.sampling.bright.BrightSampler`), combined by MIS. Rough conductors under
 an environment with a bright set also sample the *sky technique*
-(:func:`~diffenv.sampling.cache.sky_sampler`: the map without its sun, on coarse cells):
+(:class:`~diffenv.sampling.sky.SkySampler`: the map without its sun, on coarse cells):
 a GGX lobe's tails reach the sky's bright half across its horizon, where BSDF samples land
 rarely and with large weights (the α 0.05, 0.2 and 0.5 spheres under the seed sky were
 1.4–1.6×, 1.3–2.5× and 0.94–1.4× as efficient at 1–16 spp with it,
@@ -44,8 +44,8 @@ from ..maps.base import EnvironmentMap
 from ..sampling import qmc
 from ..sampling.cache import bright_sampler, environment_radiance, sh_control, sky_sampler
 from ..sampling.control import ShControl
-from ..sampling.environment import EnvironmentSampler
 from ..sampling.estimator import diffuse_unbiased, specular_unbiased
+from ..sampling.sky import SkySampler
 from ..sampling.texels import Radiance
 from ..scene import Scene, lit_by_environment
 from ..scene_parts import CLOSED_CONVEX_SHAPES
@@ -83,7 +83,7 @@ class SampledLighting:
     lights: tuple
     splits: int | None = DEFAULT_SPLITS
     control: ShControl | None = None       # diffuse surfaces' control variate, or None
-    sky: EnvironmentSampler | None = None  # rough conductors' sky technique, or None
+    sky: SkySampler | None = None          # rough conductors' sky technique, or None
 
     def conductor_lights(self) -> tuple:
         """The light techniques of a rough conductor: ``lights`` and the sky technique."""
@@ -145,6 +145,7 @@ def prepare_sampled_lighting(scene: Scene, splits: int | None = DEFAULT_SPLITS
             control = sh_control(source, bright.cutoff)
         if bright.count and any(o.material.kind == "rough_mirror" for o in scene.objects):
             sky = sky_sampler(source)
+            sky = sky if sky.power > 0 else None        # a map that is all sun: no sky
     return SampledLighting(environment_radiance(scene.environment), lights, splits, control,
                            sky)
 

@@ -18,6 +18,7 @@ Modules: :mod:`.qmc` (Owen-scrambled, shuffled Sobol points per pixel, Burley 20
 "Practical Hash-based Owen Scrambling", JCGT 9(4)); :mod:`.bright` (the bright texels'
 distribution); :mod:`.environment` (luminance × solid-angle importance sampling of the whole
 map, after Pharr, Jakob & Humphreys, "Physically Based Rendering", infinite area lights);
+:mod:`.sky` (the sky without its sun on coarse cells, rough conductors' third technique);
 :mod:`.ggx` (visible-normal sampling, Heitz 2018, JCGT 7(4)); :mod:`.estimator` (multiple
 importance sampling, Veach 1997, ch. 9); :mod:`.texels` (the map's lookup for the
 estimators); :mod:`.cache` (one sampler per map data).
@@ -27,11 +28,13 @@ from . import ggx, qmc
 from .bright import BrightSampler
 from .cache import bright_sampler, clear_sampler_cache, environment_radiance, sky_sampler
 from .environment import EnvironmentSampler, environment_sampler
+from .sky import SkySampler
 from .estimator import (Conductor, Lambert, diffuse_unbiased, estimate, mis_weight,
                         specular_unbiased)
 from .texels import Radiance
 
-__all__ = ["qmc", "ggx", "BrightSampler", "bright_sampler", "sky_sampler", "EnvironmentSampler",
+__all__ = ["qmc", "ggx", "BrightSampler", "bright_sampler", "sky_sampler", "SkySampler",
+           "EnvironmentSampler",
            "environment_sampler", "environment_radiance", "clear_sampler_cache", "Radiance",
            "Conductor", "Lambert", "estimate", "specular_unbiased", "diffuse_unbiased",
            "mis_weight"]

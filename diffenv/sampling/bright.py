@@ -27,7 +27,8 @@ so the distribution is a short table:
   building: a sun fills a small cap, so most lanes skip the read).
 
 Densities, decisions and pdfs are detached; radiance comes from ``env.lookup`` (which carries
-the gradients). Building reads the number of bright cells back to the host once.
+the gradients). The tables are built on the host from the cells' luminance, read back once:
+each Dr.Jit reduction or scatter would be one more kernel to compile on a first render.
 """
 
 from __future__ import annotations
@@ -117,87 +118,114 @@ class BrightSampler:
         self.cells = grid_cells(env, k, cube_resolution)
         self._to_world = map_rotation(env)
         self._to_local = None if self._to_world is None else self._to_world.T
-        with dr.suspend_grad():
-            centres = self.cells.centres()
-            brightness = luminance(env.lookup(self._world(centres), assume_unit=True))
-            self._build(env, brightness, centres)
+        self._build(env, self._luminance_at(env, self.cells.centres()))
 
-    def _build(self, env: EnvironmentMap, luminance: mi.Float, centres: mi.Vector3f) -> None:
-        weight = luminance * self.cells.solid_angles
-        dr.eval(luminance, weight)       # one lookup kernel for all the reductions below
-        total = dr.sum(mi.Float64(weight))
+    def _build(self, env: EnvironmentMap, luminance: mi.Float) -> None:
+        # On the host from here: only the cells' luminance is read back (one array), the
+        # level, the set and its tables are a few numpy passes, and the tables go back to
+        # the device as data. Done with Dr.Jit, each reduction, compression, cumulative sum
+        # and scatter below was a kernel of its own, compiled on the first render: about
+        # fifteen kernels, most of a first call's time (start-up is mostly compilation).
+        luminance = np.asarray(luminance, dtype=np.float32)
+        omega = self.cells.host_solid_angles()
+        weight32 = luminance * omega
+        weight = weight32.astype(np.float64)
+        total = weight.sum()
         # The level the bright set is measured against is the mean radiance of the *rest*:
         # a sun dominates the whole map's mean, and BSDF-sampled texels far above the sky's
         # level are what makes fireflies. A few fixed-point steps from the overall mean.
-        level = mi.Float(total) * (1.0 / (4 * math.pi))
-        for _ in range(LEVEL_ITERATIONS):
-            rest = luminance <= self.threshold * level
-            level = mi.Float(dr.sum(mi.Float64(dr.select(rest, weight, 0)))
-                             / dr.sum(mi.Float64(dr.select(rest, self.cells.solid_angles, 0))))
-        chosen = dr.compress((luminance > self.threshold * level) & (weight > 0))
-        self.count = dr.width(chosen)
+        threshold = np.float32(self.threshold)
+        level = np.float32(total / (4 * math.pi))
+        total_omega = omega.astype(np.float64).sum()
+        with np.errstate(invalid="ignore", divide="ignore"):     # no rest: NaN, no set
+            for _ in range(LEVEL_ITERATIONS):
+                # the rest's sums as the whole's minus the few cells above the level
+                above = np.flatnonzero(luminance > threshold * level)
+                level = np.float32((total - weight[above].sum())
+                                   / (total_omega - omega[above].astype(np.float64).sum()))
+        chosen = np.flatnonzero((luminance > threshold * level) & (weight32 > 0))
+        self.count = int(chosen.size)
         self.power = 0.0
         self.cutoff = None
         if self.count == 0:
             return
-        self.cutoff = float(self.threshold * level[0])
-        chosen_weight = mi.Float64(dr.gather(mi.Float, weight, chosen))
-        bright_total = dr.sum(chosen_weight)
-        self.power = float((bright_total / total)[0])
-        cdf = dr.cumsum(chosen_weight) / bright_total
-        self._pmf = mi.Float(chosen_weight / bright_total)
-        self._row = chosen // self.cells.cols
-        self._col = chosen - self._row * self.cells.cols
-        self._cdf = GuidedCdf(mi.Float(cdf))
-        self._rows(cdf)
-        self._slot = dr.zeros(mi.UInt32, self.cells.rows * self.cells.cols)
-        dr.scatter(self._slot, dr.arange(mi.UInt32, 1, self.count + 1), chosen)
-        self._corners = self._corner_densities(env)
-        self._cap(dr.gather(mi.Vector3f, centres, chosen), chosen_weight)
-        dr.eval(self._pmf, self._row, self._col, self._slot, self._corners)
+        self.cutoff = float(threshold * level)
+        chosen_weight = weight[chosen]
+        bright_total = chosen_weight.sum()
+        self.power = float(bright_total / total)
+        cdf = np.cumsum(chosen_weight) / bright_total
+        self._pmf = mi.Float((chosen_weight / bright_total).astype(np.float32))
+        row = chosen // self.cells.cols
+        self._row = mi.UInt32(row.astype(np.uint32))
+        self._col = mi.UInt32((chosen - row * self.cells.cols).astype(np.uint32))
+        self._cdf = GuidedCdf(cdf.astype(np.float32))
+        self._rows(row, cdf)
+        slot = np.zeros(self.cells.rows * self.cells.cols, dtype=np.uint32)
+        slot[chosen] = np.arange(1, self.count + 1, dtype=np.uint32)
+        self._slot = mi.UInt32(slot)
+        centres, self._corners = self._corner_densities(env)
+        self._cap(centres, chosen_weight)
 
-    def _corner_densities(self, env: EnvironmentMap) -> mi.Float:
-        """The bright cells' bilinear densities on the unit square: corner values
-        (v00, v10, v01, v11) of mean 1, interleaved (cell i at 4i … 4i + 3: one packet
-        gather reads them; module docstring; all 1 for a ``"nearest"`` map)."""
-        if env.filter != "linear":
-            return dr.full(mi.Float, 1.0, 4 * self.count)
-        # One lookup over all 4·count corners (lane 4i + k: corner (k & 1, k >> 1) of bright
-        # cell i), not four: the lookup's code is compiled once, and start-up is mostly
-        # compilation.
-        lane = dr.arange(mi.UInt32, 4 * self.count)
-        cell, corner = lane >> 2, lane & 3
+    def _corner_densities(self, env: EnvironmentMap) -> tuple[np.ndarray, mi.Float]:
+        """The bright cells' centre directions (map frame, ``[count, 3]``) and their bilinear
+        densities on the unit square: corner values (v00, v10, v01, v11) of mean 1,
+        interleaved (cell i at 4i … 4i + 3: one packet gather reads them; module docstring;
+        all 1 for a ``"nearest"`` map)."""
+        # One set of directions for every cell's four corners and its centre (lane 5i + k:
+        # corner (k & 1, k >> 1) of bright cell i for k < 4, the centre for k = 4), read by
+        # one lookup that is the cell centres' kernel (the directions are evaluated first):
+        # its code is compiled once, and start-up is mostly compilation.
+        lane = dr.arange(mi.UInt32, 5 * self.count)
+        cell = lane // 5
+        corner = lane - cell * 5
+        centre = corner == 4
         d, _ = self.cells.direction(dr.gather(mi.UInt32, self._row, cell),
                                     dr.gather(mi.UInt32, self._col, cell),
-                                    mi.Float(corner & 1), mi.Float(corner >> 1))
-        brightness = luminance(env.lookup(self._world(d), assume_unit=True))
-        values = dr.gather(mi.Vector4f, brightness, dr.arange(mi.UInt32, self.count))
-        mean = 0.25 * (values.x + values.y + values.z + values.w)
-        values = dr.maximum(values, CORNER_FLOOR * mean)
-        mean = 0.25 * (values.x + values.y + values.z + values.w)
+                                    dr.select(centre, 0.5, mi.Float(corner & 1)),
+                                    dr.select(centre, 0.5, mi.Float(corner >> 1)))
+        dr.eval(d)
+        # per component: reading a Vector3f whole would interleave it in a kernel of its own
+        points = np.stack([np.asarray(c, dtype=np.float64) for c in (d.x, d.y, d.z)],
+                          axis=-1).reshape(self.count, 5, 3)
+        if env.filter != "linear":
+            return points[:, 4], dr.full(mi.Float, 1.0, 4 * self.count)
+        values = self._luminance_at(env, d).reshape(self.count, 5)[:, :4].astype(np.float64)
+        mean = values.mean(axis=1, keepdims=True)
+        values = np.maximum(values, CORNER_FLOOR * mean)
+        mean = values.mean(axis=1, keepdims=True)
         # a bright cell whose corners are all black (a lookup far from bilinear): uniform
-        normalised = dr.select(mean > 0, values / dr.select(mean > 0, mean, 1), 1)
-        return dr.ravel(normalised)
+        normalised = np.where(mean > 0, values / np.where(mean > 0, mean, 1), 1)
+        return points[:, 4], mi.Float(normalised.astype(np.float32).ravel())
+
+    def _luminance_at(self, env: EnvironmentMap, d: mi.Vector3f) -> np.ndarray:
+        """The luminance of the map's lookup along (evaluated) map-frame directions ``d``,
+        on the host: by the renderer's own lookup (:class:`~.texels.Radiance`, the same
+        values; for a cube map a third of the generic lookup's code, and the same kernel as
+        the renders' cell tables), compiled once for the centres and the corners."""
+        from .cache import environment_radiance
+        with dr.suspend_grad():
+            value = luminance(environment_radiance(env)(self._world(d)))
+            dr.eval(value)
+        return np.asarray(value, dtype=np.float32)
 
     def _corners_of(self, index: mi.UInt32, active: mi.Bool | bool = True) -> mi.Vector4f:
         return dr.gather(mi.Vector4f, self._corners, index, active)
 
-    def _rows(self, cdf: mi.Float64) -> None:
+    def _rows(self, row: np.ndarray, cdf: np.ndarray) -> None:
         """The grid rows that hold bright cells, and the pmf range of each (two-level
         sampling: a row by one uniform number, a cell of that row by the other)."""
-        row = np.asarray(self._row)
         last = np.flatnonzero(np.append(row[1:] != row[:-1], True))     # each row's last cell
-        upper = np.asarray(cdf, dtype=np.float64)[last]
+        upper = cdf[last]
         lower = np.concatenate([[0.0], upper[:-1]])
         self.row_count = len(last)
-        self._row_cdf = GuidedCdf(mi.Float(upper.astype(np.float32)))
+        self._row_cdf = GuidedCdf(upper.astype(np.float32))
         self._row_lower = mi.Float(lower.astype(np.float32))
         self._row_mass = mi.Float((upper - lower).astype(np.float32))
 
-    def _cap(self, centres: mi.Vector3f, weight: mi.Float64) -> None:
-        """A cone around the bright set (map frame) that holds every bright cell whole."""
-        points = np.asarray(centres, dtype=np.float64).reshape(3, -1).T
-        axis = (np.asarray(weight, dtype=np.float64)[:, None] * points).sum(axis=0)
+    def _cap(self, points: np.ndarray, weight: np.ndarray) -> None:
+        """A cone around the bright set (map frame) that holds every bright cell whole
+        (``points``: the cells' centre directions, ``[count, 3]``)."""
+        axis = (weight[:, None] * points).sum(axis=0)
         norm = np.linalg.norm(axis)
         angle = math.pi
         if norm > 0:

@@ -16,16 +16,13 @@ import drjit as dr
 import mitsuba as mi
 
 from ..maps.base import EnvironmentMap
+from .sky import SKY_RESOLUTION
 
 __all__ = ["CACHE_SIZE", "SKY_RESOLUTION", "cached", "clear_sampler_cache", "bright_sampler",
            "sky_sampler", "sh_control", "environment_radiance"]
 
 #: Samplers kept (least recently used dropped first).
 CACHE_SIZE = 8
-#: Face resolution of the sky technique's cells (:func:`sky_sampler`): ~5.6° cells, what a
-#: sky's large-scale variation (its horizon, the gradient to the zenith) needs.
-SKY_RESOLUTION = 16
-
 _CACHE: "OrderedDict[tuple, tuple]" = OrderedDict()
 
 
@@ -68,16 +65,11 @@ def bright_sampler(env: EnvironmentMap, threshold: float | None = None):
 
 
 def sky_sampler(env: EnvironmentMap):
-    """The cached *sky technique* of ``env``: an
-    :class:`~.environment.EnvironmentSampler` over the world-frame cube grid of
-    :data:`SKY_RESOLUTION`² faces, each cell weighted by the lookup at its centre, that never
-    draws the sun's cells (``sun_fraction`` 0: the bright sampler covers them). A coarse
-    density is all it needs to be: it is one of the techniques MIS combines
-    (:mod:`.estimator`), so any density that agrees with its own samples leaves the
-    estimate unbiased, and its job is the sky's large-scale structure, which a GGX lobe's
-    tails reach and BSDF sampling rarely visits."""
-    from .environment import SUN_THRESHOLD, EnvironmentSampler
-    return cached(EnvironmentSampler, env, 0.0, SUN_THRESHOLD, 1, SKY_RESOLUTION, False)
+    """The cached *sky technique* of ``env`` (:class:`~.sky.SkySampler`: the map without
+    its sun on the world-frame cube grid of :data:`~.sky.SKY_RESOLUTION`² faces)."""
+    from .environment import SUN_THRESHOLD
+    from .sky import SkySampler
+    return cached(SkySampler, env, SKY_RESOLUTION, SUN_THRESHOLD)
 
 
 def sh_control(env: EnvironmentMap, cutoff: float | None):

@@ -30,6 +30,7 @@ the host.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import drjit as dr
@@ -85,11 +86,20 @@ class _Cells:
         grid's sizes are literals of this small kernel only, so the samplers' lookups at the
         centres (the map's filtered lookup, a large kernel) compile once for every grid of a
         map (the bright set's and the sky technique's)."""
-        index = dr.arange(mi.UInt32, self.rows * self.cols)
-        row = index // self.cols
-        centres = self.direction(row, index - row * self.cols, mi.Float(0.5), mi.Float(0.5))[0]
-        dr.eval(centres)
-        return centres
+        if getattr(self, "_centres", None) is None:
+            index = dr.arange(mi.UInt32, self.rows * self.cols)
+            row = index // self.cols
+            self._centres = self.direction(row, index - row * self.cols, mi.Float(0.5),
+                                           mi.Float(0.5))[0]
+            dr.eval(self._centres)
+        return self._centres
+
+    def host_solid_angles(self) -> np.ndarray:
+        """``solid_angles`` as a float32 numpy array (read back once; the samplers build
+        their tables on the host)."""
+        if getattr(self, "_host_solid_angles", None) is None:
+            self._host_solid_angles = np.asarray(self.solid_angles, dtype=np.float32)
+        return self._host_solid_angles
 
     def max_radius(self) -> float:
         """An upper bound (radians) on the angle between a cell's centre and its points."""
@@ -149,9 +159,9 @@ class _LatLongCells(_Cells):
         self._z_top = mi.Float(np.cos(theta_top).astype(np.float32))
         self._dz = mi.Float(dz.astype(np.float32))
         self._inv_omega = mi.Float((self.cols / (2 * np.pi) / dz).astype(np.float32))
-        row_omega = mi.Float((2 * np.pi / self.cols * dz).astype(np.float32))
-        self.solid_angles = dr.gather(mi.Float, row_omega,
-                                      dr.arange(mi.UInt32, self.rows * self.cols) // self.cols)
+        row_omega = (2 * np.pi / self.cols * dz).astype(np.float32)
+        self._host_solid_angles = np.repeat(row_omega, self.cols)
+        self.solid_angles = mi.Float(self._host_solid_angles)
 
     def max_radius(self) -> float:
         # The full diagonal of the widest cell (at the equator): 2π/cols by π/((H − 1)k).
@@ -212,9 +222,16 @@ def grid_cells(env: EnvironmentMap, k: int, cube_resolution: int,
     ``native``), else the cells of a cube of ``cube_resolution``² faces (k × k each) in the
     world frame."""
     if native and isinstance(env, LatLongMap):
-        return _LatLongCells(env.shape[0], env.shape[1], k)
-    return _CubeCells(k * (env.shape[1] if native and isinstance(env, CubeMap)
-                           else cube_resolution))
+        return _grid(mi.variant(), "latlong", int(env.shape[0]), int(env.shape[1]), k)
+    return _grid(mi.variant(), "cube", k * int(env.shape[1] if native and isinstance(env, CubeMap)
+                                                 else cube_resolution))
+
+
+@functools.lru_cache(maxsize=8)
+def _grid(variant: str, kind: str, *size: int) -> _Cells:
+    """The grid of ``kind`` and ``size``, built once: it depends on the sizes alone, and a
+    sampler is rebuilt for every new map (a fit's snapshots; ``variant`` keys the arrays)."""
+    return _LatLongCells(*size) if kind == "latlong" else _CubeCells(*size)
 
 
 def map_rotation(env: EnvironmentMap, native: bool = True) -> np.ndarray | None:
@@ -279,37 +296,38 @@ class EnvironmentSampler:
         self.cells = grid_cells(env, k, cube_resolution, native_grid)
         self._to_world = map_rotation(env, native_grid)
         self._to_local = None if self._to_world is None else self._to_world.T
+        from .cache import environment_radiance
         with dr.suspend_grad():
-            radiance = env.lookup(self._world(self.cells.centres()), assume_unit=True)
+            # the renderer's lookup (the bright set's kernel too, :class:`~.bright.BrightSampler`)
+            radiance = environment_radiance(env)(self._world(self.cells.centres()))
         self._build(luminance(radiance))
 
     def _build(self, radiance: mi.Float) -> None:
-        """The two cumulative sums (sun block, then sky block) from the cells' luminance."""
+        """The two cumulative sums (sun block, then sky block) from the cells' luminance,
+        on the host (one array read back; as Dr.Jit reductions and scans each would be a
+        kernel to compile on a first render)."""
         count = self.count = self.cells.rows * self.cells.cols
-        weight = radiance * self.cells.solid_angles
-        # both now: the sum below evaluates only the weights, and the sun test would trace
-        # the map's lookup at every cell again (a second kernel, compiled for nothing)
-        dr.eval(radiance, weight)
-        sun = radiance > self.sun_threshold * (dr.sum(weight) * (1.0 / (4 * math.pi)))
-        index = dr.arange(mi.UInt32, 2 * count)
-        second = index >= count
-        cell = dr.select(second, index - count, index)
-        in_block = dr.gather(mi.Bool, sun, cell) ^ second
-        self._cdf = dr.cumsum(mi.Float64(dr.select(in_block, dr.gather(mi.Float, weight, cell),
-                                                   0)))
-        self._sun_total = dr.gather(mi.Float64, self._cdf, mi.UInt32(count - 1))
-        self._sky_total = dr.gather(mi.Float64, self._cdf, mi.UInt32(2 * count - 1)) \
-            - self._sun_total
-        total = self._sun_total + self._sky_total
+        dr.eval(radiance)
+        radiance = np.asarray(radiance, dtype=np.float32)
+        weight = (radiance * self.cells.host_solid_angles()).astype(np.float64)
+        sun = radiance > np.float32(self.sun_threshold * weight.sum() / (4 * math.pi))
+        cdf = np.cumsum(np.concatenate([np.where(sun, weight, 0), np.where(sun, 0, weight)]))
+        sun_total = float(cdf[count - 1])
+        sky_total = float(cdf[2 * count - 1]) - sun_total
+        total = sun_total + sky_total
         if self.sun_fraction is None:
-            share = self._sun_total / dr.select(total > 0, total, 1)
+            share = sun_total / total if total > 0 else 0.0
         else:
-            share = dr.select(self._sky_total > 0, mi.Float64(self.sun_fraction), 1)
+            share = self.sun_fraction if sky_total > 0 else 1.0
+        self._cdf = mi.Float64(cdf)
+        # opaque, not literals: the render kernels read them, and a literal would compile
+        # them anew for every map
+        self._sun_total = dr.opaque(mi.Float64, sun_total)
+        self._sky_total = dr.opaque(mi.Float64, sky_total)
         #: Probability of drawing from the sun's block (0 without a sun).
-        self.sun_probability = dr.select(self._sun_total > 0, share, 0)
+        self.sun_probability = dr.opaque(mi.Float64, share if sun_total > 0 else 0.0)
         #: Σ luminance × solid angle over the cells (the map's luminous "power").
-        self.power = mi.Float(total)
-        dr.eval(self._cdf, self._sun_total, self._sky_total, self.sun_probability, self.power)
+        self.power = dr.opaque(mi.Float, total)
 
     # ---- sampling -----------------------------------------------------------------------
 

@@ -20,10 +20,11 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from .. import _checks
 
-__all__ = ["GuidedCdf", "MAX_BINS"]
+__all__ = ["GuidedCdf", "MAX_BINS", "lower_bound"]
 
 #: At most this many guide bins (4 MiB of indices); larger tables get longer searches.
 MAX_BINS = 1 << 20
@@ -33,36 +34,36 @@ class GuidedCdf:
     """A non-decreasing cumulative table in [0, 1] and its guide table.
 
     Args:
-        cdf (mi.Float): ``count`` ≥ 1 non-decreasing entries, the last one (close to) 1.
+        cdf (mi.Float | numpy.ndarray): ``count`` ≥ 1 non-decreasing entries, the last one
+            (close to) 1 (float32).
 
     Attributes:
         count (int): entries of the table.
         bins (int): guide bins (a power of two ≥ count, at most :data:`MAX_BINS`).
-        steps (int): halvings of every search (the longest guide range, measured at build:
-            one value read back to the host).
+        steps (int): halvings of every search (the longest guide range, measured at
+            build).
     """
 
     #: Never modified after it is built: a frozen render describes it once
     #: (diffenv.render.frozen).
     _diffenv_stable = True
 
-    def __init__(self, cdf: mi.Float):
-        self.count = _checks.count("GuidedCdf()", "len(cdf)", dr.width(cdf))
-        self.cdf = mi.Float(cdf)
+    def __init__(self, cdf):
+        # Built on the host: the table is short (a sun's cells, or a grid's rows), and each
+        # Dr.Jit reduction or search here would be a kernel of its own to compile, most of a
+        # first render's time. The search at build is np.searchsorted, which finds what
+        # :func:`lower_bound` finds on a non-decreasing table (the count of entries ≤ u).
+        values = np.asarray(cdf, dtype=np.float32).ravel()
+        self.count = _checks.count("GuidedCdf()", "len(cdf)", values.size)
+        self.cdf = mi.Float(values)
         self.bins = min(1 << max(self.count - 1, 0).bit_length(), MAX_BINS)
-        starts = mi.Float(dr.arange(mi.UInt32, self.bins + 1)) * (1.0 / self.bins)
-        # the first entry above each bin's start, by a full search (once, at build)
-        full_steps = max(self.count - 1, 0).bit_length()
+        starts = np.arange(self.bins + 1, dtype=np.float32) * np.float32(1.0 / self.bins)
+        guide = np.minimum(np.searchsorted(values, starts, side="right"), self.count - 1)
+        self.guide = mi.UInt32(guide.astype(np.uint32))
         self._last = dr.opaque(mi.UInt32, self.count - 1)
-        guide = _lower_bound(self.cdf, self._last, mi.UInt32(0), self._last, full_steps,
-                             starts)
-        self.guide = guide
         self._scale = dr.opaque(mi.Float, self.bins)
         self._last_bin = dr.opaque(mi.Float, self.bins - 1)
-        spread = dr.max(dr.gather(mi.UInt32, guide, dr.arange(mi.UInt32, 1, self.bins + 1))
-                        - dr.gather(mi.UInt32, guide, dr.arange(mi.UInt32, self.bins)))
-        self.steps = int(spread[0]).bit_length() if dr.width(spread) else 0
-        dr.eval(self.cdf, self.guide)
+        self.steps = int(np.diff(guide).max(initial=0)).bit_length()
 
     def search(self, u: mi.Float) -> mi.UInt32:
         """The first index i with ``cdf[i] > u`` (``count − 1`` if none) for u in [0, 1)."""
@@ -70,10 +71,10 @@ class GuidedCdf:
         bin_ = mi.UInt32(dr.clip(dr.floor(u * self._scale), 0, self._last_bin))
         low = dr.gather(mi.UInt32, self.guide, bin_)
         high = dr.gather(mi.UInt32, self.guide, bin_ + 1)
-        return _lower_bound(self.cdf, self._last, low, high, self.steps, u)
+        return lower_bound(self.cdf, self._last, low, high, self.steps, u)
 
 
-def _lower_bound(cdf: mi.Float, last: mi.UInt32, low: mi.UInt32, high: mi.UInt32, steps: int,
+def lower_bound(cdf: mi.Float, last: mi.UInt32, low: mi.UInt32, high: mi.UInt32, steps: int,
                  u: mi.Float) -> mi.UInt32:
     """The first i in [low, high] with ``cdf[i] > u`` (``high`` if none), by binary lifting
     over ``steps`` halvings (``2**steps`` > high − low): the predicate cdf[i − 1] ≤ u is true
