@@ -62,6 +62,9 @@ SUBDIVISION = 4
 #: Face resolution of the cube grid (before subdivision) of a map that is neither a cube nor
 #: a lat-long map.
 CUBE_RESOLUTION = 64
+#: Cell grids kept (:func:`grid_cells`; least recently used dropped first): the sky's and a
+#: few map sizes (a coarse-to-fine fit's levels, an α sweep).
+GRIDS_KEPT = 4
 #: Samplers kept by :func:`environment_sampler` (least recently used dropped first).
 CACHE_SIZE = 4
 #: Largest float32 below 1: clamps the reused sample remainders into [0, 1).
@@ -227,10 +230,12 @@ def grid_cells(env: EnvironmentMap, k: int, cube_resolution: int,
                                                  else cube_resolution))
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=GRIDS_KEPT)
 def _grid(variant: str, kind: str, *size: int) -> _Cells:
     """The grid of ``kind`` and ``size``, built once: it depends on the sizes alone, and a
-    sampler is rebuilt for every new map (a fit's snapshots; ``variant`` keys the arrays)."""
+    sampler is rebuilt for every new map (a fit's snapshots; ``variant`` keys the arrays).
+    A grid holds its centres and solid angles, ~20 bytes per cell (at most MAX_CELLS = 2²¹
+    cells for the bright set's: ~40 MB)."""
     return _LatLongCells(*size) if kind == "latlong" else _CubeCells(*size)
 
 
