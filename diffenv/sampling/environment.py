@@ -273,8 +273,9 @@ class EnvironmentSampler:
         cube_resolution (int): face resolution of the cube grid of a map other than a cube
             or a lat-long map (of every map without ``native_grid``).
         native_grid (bool): a cube or lat-long map's own texels (True), or the world-frame
-            cube grid of ``cube_resolution`` whatever the map (False: a coarse density, the
-            sky technique of :func:`diffenv.sampling.cache.sky_sampler`).
+            cube grid of ``cube_resolution`` whatever the map (False: a coarse density;
+            with ``sun_fraction`` 0 and one cell per texel it is the distribution of the sky
+            technique, :class:`~diffenv.sampling.sky.SkySampler`).
 
     Raises:
         TypeError: ``env`` is not an EnvironmentMap. ValueError: a bad option.
