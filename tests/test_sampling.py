@@ -379,6 +379,28 @@ def test_environment_samples_follow_pdf_chi2_latlong(big_sun):
     assert chi2_test(observed, count * probability) > ALPHA
 
 
+def test_sky_technique_of_a_map_that_is_all_sun():
+    """A black map with one bright texel (nearest filtering: no bilinear rim around it) has
+    a bright set and no sky: the sky technique's power is 0, it samples nothing (pdf 0) and
+    gives density 0 everywhere, and a rough conductor under it samples the bright set
+    alone."""
+    from diffenv.render.sampled import prepare_sampled_lighting
+    from diffenv.scene import Camera, Material, Scene, SceneObject
+    data = np.zeros((6, 8, 8, 3), np.float32)
+    data[4, 3, 3] = 1e3
+    env = CubeMap(data, filter="nearest")
+    sky = SkySampler(env)
+    assert sky.power == 0.0
+    d, pdf = sky.sample(*_uniform_pairs(256, 5))
+    assert np.all(np.array(pdf) == 0)
+    assert np.all(np.array(sky.pdf(dr.normalize(mi.Vector3f(*np.random.default_rng(2).normal(
+        size=(3, 256)).astype(np.float32))))) == 0)
+    scene = Scene([Camera(width=4, height=4)],
+                  [SceneObject("sphere", Material("rough_mirror", alpha=0.2))], environment=env)
+    lighting = prepare_sampled_lighting(scene)
+    assert len(lighting.lights) == 1 and lighting.sky is None
+
+
 def test_environment_sampler_edge_cases(big_sun):
     black = EnvironmentSampler(CubeMap(np.zeros((6, 2, 2, 3), np.float32)))
     d, pdf = black.sample(mi.Float(0.3), mi.Float(0.6))
