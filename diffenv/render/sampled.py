@@ -8,7 +8,7 @@ an environment with a bright set also sample the *sky technique*
 (:class:`~diffenv.sampling.sky.SkySampler`: the map without its sun, on coarse cells):
 a GGX lobe's tails reach the sky's bright half across its horizon, where BSDF samples land
 rarely and with large weights (the α 0.05, 0.2 and 0.5 spheres under the seed sky were
-1.4–1.6×, 1.3–2.5× and 0.94–1.4× as efficient at 1–16 spp with it,
+1.5–1.8×, 1.6–2.8× and 1.0–1.6× as efficient at 1–16 spp with it,
 experiments/unbiased_proto.py; without a sun the conductor pays no light technique at all,
 and adding this one cost more than it saved at 1–4 spp, so it is left out there; diffuse
 surfaces gained nothing over their control variate: docs/conventions.md §7). A convex
