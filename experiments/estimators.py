@@ -398,6 +398,8 @@ def main(argv=None) -> int:
         parser.error("--without-seed-sky needs at least one --sun-radiances value")
     if args.startup_only and args.no_startup:
         parser.error("--startup-only and --no-startup exclude each other")
+    if args.startup_runs < 1:
+        parser.error(f"--startup-runs must be at least 1, got {args.startup_runs}")
     cases = [] if args.startup_only else [run_case(name, label, sun, args)
                                           for label, sun in environments
                                           for name in args.scenes]

@@ -12,9 +12,8 @@ rarely and with large weights (the α 0.05, 0.2 and 0.5 spheres under the seed s
 experiments/unbiased_proto.py; without a sun the conductor pays no light technique at all,
 and adding this one cost more than it saved at 1–4 spp, so it is left out there; diffuse
 surfaces gained nothing over their control variate: docs/conventions.md §7). A convex
-object under
-a distant environment needs no ray beyond the camera ray, so a shading sample costs two
-environment lookups. The uniform numbers are the lanes' scrambled Sobol sequences
+object under a distant environment needs no ray beyond the camera ray, so a shading sample
+costs two environment lookups. The uniform numbers are the lanes' scrambled Sobol sequences
 (:class:`~diffenv.sampling.qmc.PixelSequence`).
 
 With a parallax proxy (:mod:`diffenv.maps.proxy`) a lookup direction from the hit point is not

@@ -128,8 +128,7 @@ class BrightSampler:
         # fifteen kernels, most of a first call's time (start-up is mostly compilation).
         luminance = np.asarray(luminance, dtype=np.float32)
         omega = self.cells.host_solid_angles()
-        weight32 = luminance * omega
-        weight = weight32.astype(np.float64)
+        weight = self.cells.host_weights(luminance)
         total = weight.sum()
         # The level the bright set is measured against is the mean radiance of the *rest*:
         # a sun dominates the whole map's mean, and BSDF-sampled texels far above the sky's
@@ -143,7 +142,7 @@ class BrightSampler:
                 above = np.flatnonzero(luminance > threshold * level)
                 level = np.float32((total - weight[above].sum())
                                    / (total_omega - omega[above].astype(np.float64).sum()))
-        chosen = np.flatnonzero((luminance > threshold * level) & (weight32 > 0))
+        chosen = np.flatnonzero((luminance > threshold * level) & (weight > 0))
         self.count = int(chosen.size)
         self.power = 0.0
         self.cutoff = None

@@ -84,12 +84,15 @@ class _Cells:
     direction ``d``, the density there, and the fractions of the cell at which it lies).
     """
 
+    _centres = None                 # built on first use (:meth:`centres`)
+    _host_solid_angles = None       # read back on first use (:meth:`host_solid_angles`)
+
     def centres(self) -> mi.Vector3f:
         """The direction of the centre of every cell, in storage order, evaluated: the
         grid's sizes are literals of this small kernel only, so the samplers' lookups at the
         centres (the map's filtered lookup, a large kernel) compile once for every grid of a
         map (the bright set's and the sky technique's)."""
-        if getattr(self, "_centres", None) is None:
+        if self._centres is None:
             index = dr.arange(mi.UInt32, self.rows * self.cols)
             row = index // self.cols
             self._centres = self.direction(row, index - row * self.cols, mi.Float(0.5),
@@ -100,9 +103,14 @@ class _Cells:
     def host_solid_angles(self) -> np.ndarray:
         """``solid_angles`` as a float32 numpy array (read back once; the samplers build
         their tables on the host)."""
-        if getattr(self, "_host_solid_angles", None) is None:
+        if self._host_solid_angles is None:
             self._host_solid_angles = np.asarray(self.solid_angles, dtype=np.float32)
         return self._host_solid_angles
+
+    def host_weights(self, luminance: np.ndarray) -> np.ndarray:
+        """Luminance × solid angle of every cell (the samplers' weights), in float64 from
+        the float32 product, on the host."""
+        return (luminance * self.host_solid_angles()).astype(np.float64)
 
     def max_radius(self) -> float:
         """An upper bound (radians) on the angle between a cell's centre and its points."""
@@ -219,6 +227,13 @@ def luminance(radiance: mi.Color3f) -> mi.Float:
     return dr.maximum(sum(w * channel for w, channel in zip(LUMINANCE, radiance)), 0)
 
 
+def sun_cells(luminance: np.ndarray, weight: np.ndarray, threshold: float) -> np.ndarray:
+    """The cells whose luminance exceeds ``threshold`` × the map's mean radiance (Σ weight
+    over the sphere's 4π), as a boolean array: the sun's, which the whole-map sampler puts in
+    a block of its own and the sky technique leaves to the bright set."""
+    return luminance > np.float32(threshold * weight.sum() / (4 * math.pi))
+
+
 def grid_cells(env: EnvironmentMap, k: int, cube_resolution: int,
                native: bool = True) -> _Cells:
     """The cell grid of ``env``: its own texels cut k × k for a cube or lat-long map (with
@@ -315,8 +330,8 @@ class EnvironmentSampler:
         count = self.count = self.cells.rows * self.cells.cols
         dr.eval(radiance)
         radiance = np.asarray(radiance, dtype=np.float32)
-        weight = (radiance * self.cells.host_solid_angles()).astype(np.float64)
-        sun = radiance > np.float32(self.sun_threshold * weight.sum() / (4 * math.pi))
+        weight = self.cells.host_weights(radiance)
+        sun = sun_cells(radiance, weight, self.sun_threshold)
         cdf = np.cumsum(np.concatenate([np.where(sun, weight, 0), np.where(sun, 0, weight)]))
         sun_total = float(cdf[count - 1])
         sky_total = float(cdf[2 * count - 1]) - sun_total
@@ -425,6 +440,7 @@ def environment_sampler(env: EnvironmentMap, sun_fraction: float | None = SUN_FR
 
 
 __all__ = ["EnvironmentSampler", "environment_sampler", "grid_cells", "map_rotation", "luminance",
+           "sun_cells",
            "LUMINANCE",
            "SUN_THRESHOLD", "SUN_FRACTION", "SUBDIVISION",
            "CUBE_RESOLUTION"]

@@ -33,15 +33,13 @@ at every BSDF and bright-set sample of a rough conductor.
 
 from __future__ import annotations
 
-import math
-
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 from .. import _checks
 from ..maps.base import EnvironmentMap
-from .environment import SUN_THRESHOLD, grid_cells, luminance
+from .environment import SUN_THRESHOLD, grid_cells, luminance, sun_cells
 from .guided import lower_bound
 
 __all__ = ["SKY_RESOLUTION", "SkySampler"]
@@ -94,9 +92,8 @@ class SkySampler:
         # The table on the host: 6N² values, where each Dr.Jit reduction and scan would be a
         # kernel of its own to compile on a first render.
         brightness = np.asarray(value, dtype=np.float32)
-        weight = (brightness * self.cells.host_solid_angles()).astype(np.float64)
-        sun = brightness > np.float32(self.sun_threshold * weight.sum() / (4 * math.pi))
-        weight[sun] = 0.0
+        weight = self.cells.host_weights(brightness)
+        weight[sun_cells(brightness, weight, self.sun_threshold)] = 0.0
         total = weight.sum()
         self.power = float(total)
         scale = 1.0 / total if total > 0 else 0.0
@@ -138,8 +135,8 @@ class SkySampler:
         pmf = dr.gather(mi.Float, self._pmf, index)
         drawn = mi.Bool(active) & (pmf > 0)
         fu = (target - (upper - pmf)) / dr.select(drawn, pmf, 1)
-        row = index // self.cells.cols         # the cell's own (rounding may cross rows)
-        d, density = self.cells.direction(row, index - row * self.cells.cols,
+        row = index // cols                    # the cell's own (rounding may cross rows)
+        d, density = self.cells.direction(row, index - row * cols,
                                           dr.clip(fu, 0, _BELOW_ONE),
                                           dr.clip(fv, 0, _BELOW_ONE))
         return d, dr.select(drawn, pmf * density, 0)
