@@ -3,7 +3,8 @@
     python -m experiments.fit_envmap [--resolution 16] [--size 48] [--iterations 80]
         [--views 1 3 6] [--ref-spp 64] [--lr 0.05] [--no-recovery] [--no-peer] [--no-stiff]
         [--peer-height 128] [--peer-views 12] [--peer-size 256] [--peer-iterations 400]
-        [--sky [--sky-resolution 128] [--sky-views 12] [--sky-size 256] [--sky-alpha A]]
+        [--sky [--sky-resolution 128] [--sky-views 12] [--sky-size 256] [--sky-alpha A]
+         [--sky-sun R]]
         [-o experiments/results]
 
 Bigger recovery runs (files with a ``_cube<N>`` suffix): ``--resolution 64 --size 128
@@ -27,9 +28,10 @@ Bigger recovery runs (files with a ``_cube<N>`` suffix): ``--resolution 64 --siz
 3. Stiff cases (``fit_envmap_stiff.md``, ``.png``): a sky with a sun 1e4 and 1e6 times brighter,
    log and linear parameterisations at lr 0.05 and 1.0: non-finite parameters, guarded gradient
    entries, and the PSNR of texels seen only at grazing angles.
-4. Research scale (``--sky``; ``fit_envmap_sky<N>[_glossy<A>].md``, ``.png``, ``_error.png``):
-   a 6×N² cube map of ``procedural.Sky()`` from K views of a mirror (or ``--sky-alpha`` GGX,
-   the unbiased estimator) sphere, configurations of :data:`SKY_CONFIGS`: PSNR over seen
+4. Research scale (``--sky``; ``fit_envmap_sky<N>[_glossy<A>][_sun<R>].md``, ``.png``,
+   ``_error.png``): a 6×N² cube map of ``procedural.Sky()`` (``--sky-sun``: another sun
+   radiance, 0 for none) from K views of a mirror (or ``--sky-alpha`` GGX, the unbiased
+   estimator) sphere, configurations of :data:`SKY_CONFIGS`: PSNR over seen
    texels, the sky PSNR away from the sun, the sun's power, time per iteration and peak RSS.
    Glossy fits also split the sky texels honestly (:func:`glossy_texel_classes`): resolved
    by the views or seen only through lobes wider than a texel, and dominated by the sun's
@@ -228,7 +230,8 @@ def sky_scores(truth, seen, sun_direction, classes=None):
 
     def score(value):
         return (psnr(value, truth, seen), psnr(value, truth, sky),
-                abs(float((value[sun] * weights).sum()) - power) / power) + tuple(
+                abs(float((value[sun] * weights).sum()) - power) / power if power > 0
+                else math.nan) + tuple(
                     psnr(value, truth, group) if group.any() else math.nan for group in groups)
     return score, int(sky.sum()), int((seen & sun).sum())
 
@@ -335,17 +338,24 @@ def sky_material(args) -> Material:
     return Material("rough_mirror", color=(1.0, 1.0, 1.0), alpha=args.sky_alpha)
 
 
+def sky_environment(args) -> procedural.Sky:
+    """The sky study's procedural sky: the default one, or with ``--sky-sun``'s radiance."""
+    sun = getattr(args, "sky_sun", None)
+    return procedural.Sky() if sun is None else procedural.Sky(sun_radiance=sun)
+
+
 def sky_name(args) -> str:
     """The sky study's file stem."""
+    sun = getattr(args, "sky_sun", None)
     return f"fit_envmap_sky{args.sky_resolution}" + (
         "" if args.sky_alpha is None else f"_glossy{args.sky_alpha:g}") + (
-        "_exact" if args.sky_exact_emitter else "")
+        "" if sun is None else f"_sun{sun:g}") + ("_exact" if args.sky_exact_emitter else "")
 
 
 def sky_setup(args):
     """The sky study's truth, scene, seen texels, targets and reference time (s)."""
     n, views, size = args.sky_resolution, args.sky_views, args.sky_size
-    truth_map = procedural.bake(CubeMap, (6, n, n, 3), procedural.Sky())
+    truth_map = procedural.bake(CubeMap, (6, n, n, 3), sky_environment(args))
     truth = np.asarray(truth_map.data.numpy()).reshape(truth_map.shape)
     scene = sphere_scene(sky_material(args), CubeMap(truth), views, size,
                          None if args.sky_exact_emitter else 4 * n)
@@ -356,6 +366,14 @@ def sky_setup(args):
     return truth, scene, seen, images, time.perf_counter() - start
 
 
+def sky_sun_text(args) -> str:
+    """The study's sun, in words."""
+    sun = getattr(args, "sky_sun", None)
+    if sun is None:
+        return "sun 2·10⁴ of radius 2°"
+    return "no sun (`--sky-sun 0`)" if sun == 0 else f"sun {sun:g} of radius 2°"
+
+
 def sky_header(args, seen, counts, flat, reference_time, glossy) -> list[str]:
     """The sky study's description and the head of its table."""
     n, (sky_count, sun_count) = args.sky_resolution, counts
@@ -363,7 +381,8 @@ def sky_header(args, seen, counts, flat, reference_time, glossy) -> list[str]:
     emitter = ("the cube map itself, diffenv's exact map emitter" if args.sky_exact_emitter
                else f"an envmap of {4 * n}×{8 * n}")
     lines = [
-        f"Cube map 6×{n}² of `procedural.Sky()` (sun 2·10⁴ of radius 2°, sky 0.1–1), "
+        f"Cube map 6×{n}² of `procedural.Sky()` ("
+        f"{sky_sun_text(args)}, sky 0.1–1), "
         f"K = {args.sky_views} views of a unit sphere ({sky_material(args).kind}"
         f"{'' if args.sky_alpha is None else f', GGX α = {args.sky_alpha}, unbiased estimator'}"
         f"), {args.sky_size}² each, targets by Mitsuba's "
@@ -374,11 +393,16 @@ def sky_header(args, seen, counts, flat, reference_time, glossy) -> list[str]:
         f"are masked out (`_common.rim_mask`: the rim's footprints are tens of degrees). "
         f"Seen texels: {int(seen.sum())} of {seen.size} ({sky_count} sky, "
         f"{sun_count} within {exclusion:.1f}° of the sun).", "",
-        f"PSNR (peak = the truth's max, the sun) says little here: the flat start already "
-        f"scores {flat[0]:.1f} dB on it. The sky PSNR (the seen texels farther than "
-        f"{exclusion:.1f}° from the sun, peak = their max) and the error of the "
-        f"power within {exclusion:.1f}° of the sun are the informative scores (flat "
-        f"start: {flat[1]:.1f} dB, {100 * flat[2]:.0f} %)."]
+        (f"PSNR (peak = the truth's max, the sun) says little here: the flat start already "
+         f"scores {flat[0]:.1f} dB on it. The sky PSNR (the seen texels farther than "
+         f"{exclusion:.1f}° from the sun, peak = their max) and the error of the "
+         f"power within {exclusion:.1f}° of the sun are the informative scores (flat "
+         f"start: {flat[1]:.1f} dB, {100 * flat[2]:.0f} %)."
+         if getattr(args, "sky_sun", None) != 0 else
+         f"Without a sun the PSNR over the seen texels (peak = the truth's max) is the score "
+         f"(flat start: {flat[0]:.1f} dB); the sky PSNR leaves out the texels within "
+         f"{exclusion:.1f}° of where the sun would be, and the \"sun power\" is the power "
+         f"of the sky there.")]
     extra = ""
     if glossy is not None:
         lines += ["", glossy]
@@ -894,6 +918,9 @@ def main(argv=None) -> int:
                         help="mask out sphere pixels whose normal is beyond this angle (°)")
     parser.add_argument("--sky-alpha", type=float, default=None,
                         help="a GGX rough mirror of this alpha instead of the mirror")
+    parser.add_argument("--sky-sun", type=float, default=None,
+                        help="the sky's sun radiance (default: procedural.Sky()'s 2e4; 0: no "
+                             "sun, its glow included)")
     parser.add_argument("--sky-exact-emitter", action="store_true",
                         help="targets from the cube map itself (diffenv's exact map emitter) "
                              "instead of Mitsuba's envmap of it resampled to 4N rows")
