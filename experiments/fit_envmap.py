@@ -151,6 +151,11 @@ SKY_CONFIGS = {
     "defaults, L1, TV 0.03": dict(loss="l1", smoothness=("tv", 0.03)),
     "defaults, L1": dict(loss="l1"),
     "defaults, L2, TV 0.03": dict(loss="l2", smoothness=("tv", 0.03)),
+    # Through 15° lobes nearly every texel is finer than its pixels' footprints, so the
+    # coverage prior diffuses the whole map (a glossy fit's horizon, blurred): TV alone keeps
+    # the walk down and the edge sharp.
+    "defaults, L2, TV 0.03, no coverage prior": dict(loss="l2", smoothness=("tv", 0.03),
+                                                     coverage_prior=None),
     "L1, TV 0.03, one level, constant lr, plain Adam": dict(
         PLAIN_ADAM, loss="l1", smoothness=("tv", 0.03)),
     "L2, one level, constant lr, plain Adam (the former defaults)": dict(PLAIN_ADAM,
@@ -172,6 +177,8 @@ SKY_CONFIGS = {
     "defaults, relative loss, lr 0.2": dict(loss="relative", lr=0.2),
     "defaults, relative loss, init targets": dict(loss="relative", init="targets"),
     "defaults, lr 0.2, TV 0.03": dict(lr=0.2, smoothness=("tv", 0.03)),
+    "defaults, lr 0.2, TV 0.03, no coverage prior": dict(lr=0.2, smoothness=("tv", 0.03),
+                                                         coverage_prior=None),
     "defaults, relative loss, lr 0.2, TV 0.03": dict(loss="relative", lr=0.2,
                                                      smoothness=("tv", 0.03)),
     "defaults, relative loss, lr 0.2, TV 0.3": dict(loss="relative", lr=0.2,
