@@ -156,6 +156,10 @@ SKY_CONFIGS = {
     # the walk down and the edge sharp.
     "defaults, L2, TV 0.03, no coverage prior": dict(loss="l2", smoothness=("tv", 0.03),
                                                      coverage_prior=None),
+    # The same weight relative to the targets' mean square (0.16 here: 0.2 · 0.16 ≈ 0.03),
+    # which a brighter sky keeps.
+    "defaults, L2, TV 0.2 of the targets' scale, no coverage prior": dict(
+        loss="l2", smoothness=("tv", 0.2), smoothness_scale="targets", coverage_prior=None),
     "L1, TV 0.03, one level, constant lr, plain Adam": dict(
         PLAIN_ADAM, loss="l1", smoothness=("tv", 0.03)),
     "L2, one level, constant lr, plain Adam (the former defaults)": dict(PLAIN_ADAM,

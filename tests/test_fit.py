@@ -461,3 +461,35 @@ def test14_the_average_is_evaluated_with_each_step(np_rng):
         fit(mirror_scene(truth), target, iterations=25, lr=0.05, init=0.5, spp=1, levels=1,
             callback=read)
     assert operations[5] > 0 and operations[25] == operations[5], operations
+
+
+def test15_targets_relative_smoothness_is_the_same_fit_at_any_brightness(np_rng):
+    """With smoothness_scale="targets" a fit of k·y from k·x₀ is k times the fit of y from x₀
+    (log radiance: the same steps, θ shifted by log k; Adam does not see the loss's k²), for
+    L2 and L1; with the absolute weight the TV term is k² (L2) or k (L1) times weaker against
+    the data at k = 10 and the fits differ. Deterministic rays (jitter=False), one level.
+    Tolerances: the median texel agrees to float32 rounding (1e-5; the absolute weights
+    differ by > 1e-3 there); every texel to 1e-2, since log k's rounding in θ and in TV's
+    differences reaches a few texels whose L2 gradient is nearly zero, whose Adam steps it
+    then decides (6 of 162 beyond 1e-3, at most 4.5e-3, measured)."""
+    truth = cube_truth(np_rng)
+    k = 10.0
+    for loss in ("l2", "l1"):
+        fits = {}
+        for scale in ("targets", "absolute"):
+            for factor in (1.0, k):
+                result = fit(mirror_scene(truth), [Target(mirror_target(truth) * factor)],
+                             iterations=8, lr=0.05, loss=loss, init=0.5 * factor, levels=1,
+                             smoothness=("tv", 0.05), smoothness_scale=scale, jitter=False,
+                             comparison=False)
+                fits[scale, factor] = np.asarray(result.params["environment"]) / factor
+        same = np.abs(fits["targets", k] / fits["targets", 1.0] - 1)
+        apart = np.abs(fits["absolute", k] / fits["absolute", 1.0] - 1)
+        assert np.median(same) < 1e-5 and same.max() < 1e-2, (loss, np.median(same), same.max())
+        assert np.median(apart) > 1e-3, (loss, np.median(apart))
+    with pytest.raises(ValueError, match="smoothness_scale must be one of"):
+        fit(mirror_scene(truth), [Target(mirror_target(truth))], iterations=1,
+            smoothness_scale="relative")
+    with pytest.raises(ValueError, match="smoothness_scale='targets' needs targets that are not"):
+        fit(mirror_scene(truth), [Target(np.zeros_like(mirror_target(truth)))], iterations=1,
+            smoothness=("tv", 0.05), smoothness_scale="targets")

@@ -336,9 +336,10 @@ def test12_init_from_targets():
 
 
 def test13_command_line_levels_and_floor(tmp_path, capsys):
-    """`diffenv fit --levels 1,1 --coverage-floor none --average 0.5` runs two levels without
-    coverage scaling, averaging its iterates (the fingerprint in metadata.json records all
-    three); a bad --levels, --coverage-floor or --average is refused naming the flag, with
+    """`diffenv fit --levels 1,1 --coverage-floor none --average 0.5 --smoothness tv:0.1
+    --smoothness-scale targets` runs two levels without coverage scaling, averaging its
+    iterates, with TV relative to the targets (the fingerprint in metadata.json records
+    them all); a bad --levels, --coverage-floor or --average is refused naming the flag, with
     status 2."""
     from pathlib import Path
 
@@ -351,11 +352,15 @@ def test13_command_line_levels_and_floor(tmp_path, capsys):
               "--iterations", "4", "--no-progress"]
     out = tmp_path / "fit"
     status = main(common + ["--levels", "1,1", "--coverage-floor", "none", "--average", "0.5",
+                            "--smoothness", "tv:0.1", "--smoothness-scale", "targets",
                             "-o", str(out)])
     assert status == 0, capsys.readouterr().err
     record = json.loads((out / "metadata.json").read_text())["diffenv_fit"]
     assert record["levels"]["ends"] == [2, 4] and record["coverage_floor"] is None, record
     assert record["average"] == 0.5, record
+    # relative to the targets: 0.1 × the L2 term of a black render of a 0.5 target (0.25)
+    assert record["smoothness"][0][0] == "tv", record
+    assert record["smoothness"][0][1] == pytest.approx(0.025, rel=1e-6), record
     for flag, value in (("--levels", "two"), ("--coverage-floor", "high"), ("--average", "x")):
         status = main(common + [flag, value, "-o", str(tmp_path / flag)])
         err = capsys.readouterr().err

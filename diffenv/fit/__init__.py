@@ -45,17 +45,20 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .. import _checks
 from .._signals import deferred_interrupt
 from ..render.sampled import light_tables_from
 from .checkpoint import CHECKPOINT_NAME, fingerprint, load_checkpoint
 from .coverage import backproject, texel_coverage
 from .history import History
 from .light_tables import LightTables
-from .loss import GRADIENT_LIMIT, LOSSES, data_loss, decorrelated, guard_gradient
+from .loss import (GRADIENT_LIMIT, LOSSES, black_data_term, data_loss, decorrelated,
+                   guard_gradient)
 from .outputs import write_outputs
 from .photometric import photometric_heights
-from .params import (PARAMETERIZATIONS, SMOOTHNESS, Bounds, Parameter, build_parameters,
-                     resolve_parameter, scene_maps, smoothness_loss)
+from .params import (PARAMETERIZATIONS, SMOOTHNESS, SMOOTHNESS_SCALES, Bounds, Parameter,
+                     build_parameters, resolve_parameter, scaled_smoothness, scene_maps,
+                     smoothness_loss)
 from .prior import DEFAULT_RATE
 from .pyramid import LevelPlan, resample
 from .schedule import DEFAULT_SCHEDULE, SCHEDULES, schedule_factor
@@ -65,6 +68,7 @@ from .targets import Target, View, build_views, views_of_iteration
 
 __all__ = ["fit", "Target", "FitResult", "Progress", "resolve_parameter", "texel_coverage",
            "decorrelated", "guard_gradient", "resample", "LOSSES", "SMOOTHNESS",
+           "SMOOTHNESS_SCALES",
            "PARAMETERIZATIONS", "SCHEDULES", "DEFAULT_SCHEDULE", "DEFAULT_COVERAGE_FLOOR",
            "DEFAULT_COVERAGE_PRIOR", "DEFAULT_AVERAGE",
            "CHECKPOINT_NAME", "GRADIENT_LIMIT"]
@@ -143,7 +147,8 @@ class FitResult:
 
 def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         loss: str = "l2", spp: int = 1, seed: int = 0, views_per_iteration: int | None = None,
-        init="scene", parameterization="auto", smoothness=None, schedule=DEFAULT_SCHEDULE,
+        init="scene", parameterization="auto", smoothness=None,
+        smoothness_scale: str = "absolute", schedule=DEFAULT_SCHEDULE,
         levels="auto", coverage_floor: float | None = DEFAULT_COVERAGE_FLOOR,
         coverage_prior: float | None = DEFAULT_COVERAGE_PRIOR,
         average: float | None = DEFAULT_AVERAGE,
@@ -173,6 +178,9 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
             :func:`~.photometric.photometric_heights`).
         parameterization (str | dict): "auto", "log" or "linear" (:mod:`diffenv.fit.params`).
         smoothness: None or ("tv" | "laplacian", weight), or a dict by name.
+        smoothness_scale (str): "absolute" (the weights as given) or "targets" (the weights
+            times the data term of a black render, e.g. the targets' mean square for L2: the
+            same balance of data and prior at any brightness; :mod:`diffenv.fit.params`).
         schedule: "warmup_cosine" (per level), "constant", "cosine", "exponential" or
             ``iteration -> factor`` (:mod:`diffenv.fit.schedule`).
         levels: coarse-to-fine levels (:mod:`diffenv.fit.pyramid`): "auto", a count (1:
@@ -222,6 +230,9 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
     fitted = build_parameters(OWNER, scene, params, lr, init, parameterization, smoothness,
                               bounds, lambda name: _from_targets(scene, name, views,
                                                                  optimisation.spp))
+    if _checks.choice(OWNER, "smoothness_scale", smoothness_scale,
+                      SMOOTHNESS_SCALES) == "targets":
+        fitted = scaled_smoothness(fitted, _black_scale(optimisation.loss, views))
     run = _Run.start(scene, fitted, views, optimisation, reporting, bounds, started)
     try:
         run.report_start()
@@ -231,6 +242,16 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
     finally:
         result = run.finish()
     return result
+
+
+def _black_scale(loss: str, views) -> float:
+    """The data term of a black render, which ``smoothness_scale="targets"`` multiplies the
+    smoothness weights by; refused when it is 0 (black targets: nothing to be relative to)."""
+    scale = black_data_term(loss, views)
+    if not scale > 0:
+        raise ValueError(f"{OWNER}: smoothness_scale='targets' needs targets that are not all "
+                         f"black (the data term of a black render is {scale})")
+    return scale
 
 
 def _from_targets(scene, name: str, views, spp: int) -> np.ndarray:

@@ -4,7 +4,8 @@
 [--masks m.png ...] --param environment [--param objects.0.bump] --iterations N --lr X
 [--loss l2|l1|relative|log] [--spp N] [--seed S] [--views K]
 [--init scene|constant|targets|VALUE|FILE]
-[--parameterization auto|log|linear] [--smoothness tv:1e-3] [--schedule warmup_cosine|
+[--parameterization auto|log|linear] [--smoothness tv:1e-3]
+[--smoothness-scale absolute|targets] [--schedule warmup_cosine|
 constant|cosine|exponential] [--levels auto|L|F,F,...] [--coverage-floor X|none]
 [--checkpoint-every N] [--log-every N] -o DIR [--resume] [--no-progress]
 [--shared-samples] [--width W] [--height H] [--force]``
@@ -33,7 +34,7 @@ from .. import _checks
 from ..commands.common import CliError, check_size_overrides, load_scene_file
 from . import (CHECKPOINT_NAME, DEFAULT_AVERAGE, DEFAULT_COVERAGE_FLOOR,
                DEFAULT_COVERAGE_PRIOR, DEFAULT_SCHEDULE, LOSSES,
-               PARAMETERIZATIONS, SCHEDULES, SMOOTHNESS, Target, fit)
+               PARAMETERIZATIONS, SCHEDULES, SMOOTHNESS, SMOOTHNESS_SCALES, Target, fit)
 
 __all__ = ["HELP", "configure", "run"]
 
@@ -68,6 +69,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--parameterization", choices=PARAMETERIZATIONS, default="auto",
                         help="log or linear texels (auto: log for environments)")
     parser.add_argument("--smoothness", default=None, help="tv[:WEIGHT] or laplacian[:WEIGHT]")
+    parser.add_argument("--smoothness-scale", choices=SMOOTHNESS_SCALES, default="absolute",
+                        help="the smoothness weight as given, or times the data term of a "
+                             "black render (targets: the same balance at any brightness)")
     parser.add_argument("--schedule", choices=SCHEDULES, default=DEFAULT_SCHEDULE,
                         help="learning-rate schedule")
     parser.add_argument("--levels", default="auto",
@@ -219,7 +223,8 @@ def run(args) -> int:
                      seed=args.seed, views_per_iteration=args.views,
                      init=_parse_init(args.init, params, args.targets),
                      parameterization=args.parameterization,
-                     smoothness=_parse_smoothness(args.smoothness), schedule=args.schedule,
+                     smoothness=_parse_smoothness(args.smoothness),
+                     smoothness_scale=args.smoothness_scale, schedule=args.schedule,
                      levels=_parse_levels(args.levels),
                      coverage_floor=_parse_floor(args.coverage_floor),
                      coverage_prior=_parse_floor(args.coverage_prior, "--coverage-prior"),

@@ -42,7 +42,7 @@ if TYPE_CHECKING:
     from .settings import Optimisation
 
 __all__ = ["LOSSES", "RELATIVE_EPSILON", "GRADIENT_LIMIT", "data_term", "data_loss",
-           "decorrelated", "guard_gradient"]
+           "black_data_term", "decorrelated", "guard_gradient"]
 
 LOSSES = ("l2", "l1", "relative", "log")
 #: Relative-MSE denominator offset (Noise2Noise §4).
@@ -65,6 +65,16 @@ def data_term(loss: str, image: mi.TensorXf, view: View) -> mi.Float:
     if view.mask is not None:
         residual = residual * view.mask
     return dr.sum(residual) * view.inv_norm
+
+
+def black_data_term(loss: str, views: list[View]) -> float:
+    """The mean data term of a black render over all ``views`` (a host float): the scale of
+    ``smoothness_scale="targets"`` (:func:`diffenv.fit.params.scaled_smoothness`)."""
+    total = mi.Float(0.0)
+    for view in views:
+        total = total + data_term(loss, mi.TensorXf(dr.zeros(mi.Float, dr.width(view.target))),
+                                  view)
+    return float((total * (1.0 / len(views))).numpy()[0])
 
 
 def decorrelated(gradient_image: mi.TensorXf, primal_image: mi.TensorXf) -> mi.TensorXf:

@@ -20,7 +20,10 @@ Smoothness (per parameter, on the optimised θ, so on log radiance for log envir
 ``"tv"``, Charbonnier-smoothed total variation mean(sqrt(Δ² + 1e-8)) over horizontal and
 vertical neighbour differences Δ within each 2-D slice of the tensor (each cube face, each
 channel), or ``"laplacian"``, mean(Δ²) (the Dirichlet energy, whose gradient is the discrete
-Laplacian). Cube-face seams are not regularised.
+Laplacian). Cube-face seams are not regularised. Its weight is absolute, or, with
+``smoothness_scale="targets"`` (:func:`scaled_smoothness`), relative to the data term of a
+black render (for L2 the targets' mean square), so that the balance of data and prior does
+not depend on the targets' brightness.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from ..shading.bump import HeightMap, NormalMap
 
 __all__ = ["SMOOTHNESS", "PARAMETERIZATIONS", "TV_EPSILON", "Bounds", "Parameter",
            "resolve_parameter", "scene_maps", "build_parameters", "smoothness_loss",
+           "SMOOTHNESS_SCALES", "scaled_smoothness",
            "grid_layout"]
 
 SMOOTHNESS = ("tv", "laplacian")
@@ -288,6 +292,20 @@ def build_parameters(owner: str, scene, names, lr, init, parameterization, smoot
                                 np.clip(theta, low, high).astype(np.float32),
                                 _neighbour_pairs(shape) if smooth[n] is not None else None))
     return params
+
+
+#: What a smoothness weight is relative to: nothing, or the data term of a black render.
+SMOOTHNESS_SCALES = ("absolute", "targets")
+
+
+def scaled_smoothness(params: list[Parameter], scale: float) -> list[Parameter]:
+    """``params`` with every smoothness weight multiplied by ``scale`` (> 0): the data term
+    of a black render for ``smoothness_scale="targets"``. Under L2 the data term of targets
+    k·y is k² times that of y; a weight times k² keeps the whole loss k² times y's, which
+    Adam's normalised steps do not see (Kingma & Ba 2015, §2.1: invariant to the gradient's
+    scale), so a fit of k·y from k·x₀ (log radiance: θ₀ + log k) takes the same steps."""
+    return [p if p.smoothness is None else
+            replace(p, smoothness=(p.smoothness[0], p.smoothness[1] * scale)) for p in params]
 
 
 def smoothness_loss(params: list[Parameter], thetas: dict) -> mi.Float:
