@@ -183,6 +183,9 @@ SKY_CONFIGS = {
     "defaults, lr 0.2, TV 0.03": dict(lr=0.2, smoothness=("tv", 0.03)),
     "defaults, lr 0.2, TV 0.03, no coverage prior": dict(lr=0.2, smoothness=("tv", 0.03),
                                                          coverage_prior=None),
+    "defaults, L2, TV 0.2 of the targets' scale, no coverage prior, lr 0.2": dict(
+        loss="l2", smoothness=("tv", 0.2), smoothness_scale="targets", coverage_prior=None,
+        lr=0.2),
     "defaults, relative loss, lr 0.2, TV 0.03": dict(loss="relative", lr=0.2,
                                                      smoothness=("tv", 0.03)),
     "defaults, relative loss, lr 0.2, TV 0.3": dict(loss="relative", lr=0.2,
@@ -351,13 +354,12 @@ def sky_material(args) -> Material:
 
 def sky_environment(args) -> procedural.Sky:
     """The sky study's procedural sky: the default one, or with ``--sky-sun``'s radiance."""
-    sun = getattr(args, "sky_sun", None)
-    return procedural.Sky() if sun is None else procedural.Sky(sun_radiance=sun)
+    return procedural.Sky() if args.sky_sun is None else procedural.Sky(sun_radiance=args.sky_sun)
 
 
 def sky_name(args) -> str:
     """The sky study's file stem."""
-    sun = getattr(args, "sky_sun", None)
+    sun = args.sky_sun
     return f"fit_envmap_sky{args.sky_resolution}" + (
         "" if args.sky_alpha is None else f"_glossy{args.sky_alpha:g}") + (
         "" if sun is None else f"_sun{sun:g}") + ("_exact" if args.sky_exact_emitter else "")
@@ -379,7 +381,7 @@ def sky_setup(args):
 
 def sky_sun_text(args) -> str:
     """The study's sun, in words."""
-    sun = getattr(args, "sky_sun", None)
+    sun = args.sky_sun
     if sun is None:
         return "sun 2·10⁴ of radius 2°"
     return "no sun (`--sky-sun 0`)" if sun == 0 else f"sun {sun:g} of radius 2°"
@@ -409,7 +411,7 @@ def sky_header(args, seen, counts, flat, reference_time, glossy) -> list[str]:
          f"{exclusion:.1f}° from the sun, peak = their max) and the error of the "
          f"power within {exclusion:.1f}° of the sun are the informative scores (flat "
          f"start: {flat[1]:.1f} dB, {100 * flat[2]:.0f} %)."
-         if getattr(args, "sky_sun", None) != 0 else
+         if args.sky_sun != 0 else
          f"Without a sun the PSNR over the seen texels (peak = the truth's max) is the score "
          f"(flat start: {flat[0]:.1f} dB); the sky PSNR leaves out the texels within "
          f"{exclusion:.1f}° of where the sun would be, and the \"sun power\" is the power "

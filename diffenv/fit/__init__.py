@@ -226,12 +226,12 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
     reporting = Reporting.checked(OWNER, output_dir, checkpoint_interval, log_interval, resume,
                                   progress, callback, comparison)
     bounds = Bounds.checked(OWNER, radiance_range, height_bound)
+    _checks.choice(OWNER, "smoothness_scale", smoothness_scale, SMOOTHNESS_SCALES)
     views = build_views(OWNER, scene, targets, optimisation.loss)
     fitted = build_parameters(OWNER, scene, params, lr, init, parameterization, smoothness,
                               bounds, lambda name: _from_targets(scene, name, views,
                                                                  optimisation.spp))
-    if _checks.choice(OWNER, "smoothness_scale", smoothness_scale,
-                      SMOOTHNESS_SCALES) == "targets":
+    if smoothness_scale == "targets":
         fitted = scaled_smoothness(fitted, _black_scale(optimisation.loss, views))
     run = _Run.start(scene, fitted, views, optimisation, reporting, bounds, started)
     try:
