@@ -51,7 +51,7 @@ import mitsuba as mi
 import numpy as np
 
 from diffenv import procedural
-from diffenv.fit import Target, decorrelated, fit, texel_coverage
+from diffenv.fit import DEFAULT_COVERAGE_PRIOR, Target, decorrelated, fit, texel_coverage
 from diffenv.io import write_image
 from diffenv.maps import CubeMap, LatLongMap
 from diffenv.reference import reference
@@ -143,8 +143,18 @@ def recovery_study(args, out):
 #: texels of a 128² face, so a ± pattern of neighbouring texels changes no render and Adam's
 #: noise walks it (at a sharp horizon, without TV, the sky PSNR falls by ~15 dB in the last
 #: level).
+#: fit()'s "auto" defaults differ by object (diffenv.fit.auto): behind the mirror the
+#: coverage prior and no TV, behind a GGX sphere of alpha >= 0.1 TV relative to the targets
+#: and no prior, so "defaults" names a different set-up in the mirror and the glossy studies;
+#: the "former glossy defaults" entries fix the mirror's set-up for a glossy sphere.
 SKY_CONFIGS = {
     "defaults (L2)": dict(),
+    "the former glossy defaults (coverage prior, no TV)": dict(
+        coverage_prior=DEFAULT_COVERAGE_PRIOR, smoothness=None),
+    "the former glossy defaults, lr 0.2": dict(coverage_prior=DEFAULT_COVERAGE_PRIOR,
+                                               smoothness=None, lr=0.2),
+    "coverage prior, L2, TV 0.03": dict(loss="l2", smoothness=("tv", 0.03),
+                                        coverage_prior=DEFAULT_COVERAGE_PRIOR),
     "defaults, L1, init targets": dict(loss="l1", init="targets"),
     "defaults, L1, TV 0.03, init targets": dict(loss="l1", smoothness=("tv", 0.03),
                                                 init="targets"),

@@ -42,7 +42,7 @@ import numpy as np
 
 from diffenv import procedural
 from diffenv.compare import RELMSE_EPSILON, compare, equal_error_speedup, reference_halves
-from diffenv.fit import fit, texel_coverage
+from diffenv.fit import DEFAULT_COVERAGE_PRIOR, fit, texel_coverage
 from diffenv.io import write_figure, write_json_atomic
 from diffenv.maps import CubeMap
 from diffenv.reference import reference
@@ -322,9 +322,12 @@ def run_fit(material: Material, views: int, source: str, args, estimator: str = 
                                        4 * args.fit_resolution), spp=4)
     scene.environment = CubeMap(truth)
     tracker = ErrorTracker.psnr("environment", truth, seen, args.eval_every)
+    # One set-up for both objects (fit()'s "auto" would give the glossy sphere TV and no
+    # coverage prior, diffenv.fit.auto): the comparison is of the objects, not the settings.
     result = fit(scene, targets, params=["environment"], iterations=args.fit_iterations,
                  lr=args.fit_lr, spp=1, init=0.5, seed=views, callback=tracker,
-                 log_interval=args.eval_every, checkpoint_interval=None, comparison=False)
+                 log_interval=args.eval_every, checkpoint_interval=None, comparison=False,
+                 coverage_prior=DEFAULT_COVERAGE_PRIOR, smoothness=None)
     fitted = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
     losses = np.asarray(result.losses, dtype=np.float64)
     return {"views": views, "targets": source, "seen": int(seen.sum()),

@@ -48,6 +48,7 @@ import numpy as np
 from .. import _checks
 from .._signals import deferred_interrupt
 from ..render.sampled import light_tables_from
+from .auto import AUTO, coverage_prior_for, smoothness_for, wide_lobes
 from .checkpoint import CHECKPOINT_NAME, fingerprint, load_checkpoint
 from .coverage import backproject, texel_coverage
 from .history import History
@@ -147,10 +148,10 @@ class FitResult:
 
 def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         loss: str = "l2", spp: int = 1, seed: int = 0, views_per_iteration: int | None = None,
-        init="scene", parameterization="auto", smoothness=None,
+        init="scene", parameterization="auto", smoothness=AUTO,
         smoothness_scale: str = "absolute", schedule=DEFAULT_SCHEDULE,
         levels="auto", coverage_floor: float | None = DEFAULT_COVERAGE_FLOOR,
-        coverage_prior: float | None = DEFAULT_COVERAGE_PRIOR,
+        coverage_prior: float | str | None = AUTO,
         average: float | None = DEFAULT_AVERAGE,
         radiance_range: tuple = (1e-6, 1e12), height_bound: float = 1e3,
         beta_1: float = 0.9, beta_2: float = 0.999, output_dir=None,
@@ -177,10 +178,13 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
             height maps of diffuse objects under lights: photometric stereo,
             :func:`~.photometric.photometric_heights`).
         parameterization (str | dict): "auto", "log" or "linear" (:mod:`diffenv.fit.params`).
-        smoothness: None or ("tv" | "laplacian", weight), or a dict by name.
+        smoothness: "auto" (:mod:`diffenv.fit.auto`: TV on the environment behind rough
+            conductors of α ≥ 0.1, else none), None, ("tv" | "laplacian", weight), or a dict
+            by name.
         smoothness_scale (str): "absolute" (the weights as given) or "targets" (the weights
             times the data term of a black render, e.g. the targets' mean square for L2: the
-            same balance of data and prior at any brightness; :mod:`diffenv.fit.params`).
+            same balance of data and prior at any brightness; :mod:`diffenv.fit.params`);
+            "auto"'s weight is relative to the targets already.
         schedule: "warmup_cosine" (per level), "constant", "cosine", "exponential" or
             ``iteration -> factor`` (:mod:`diffenv.fit.schedule`).
         levels: coarse-to-fine levels (:mod:`diffenv.fit.pyramid`): "auto", a count (1:
@@ -188,9 +192,11 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         coverage_floor (float | None): in [0, 1]; texels with less than this share of the
             median texel's information take smaller steps, unseen ones none
             (:func:`diffenv.fit.coverage.step_scales`); None: plain Adam steps.
-        coverage_prior (float | None): in [0, 1]; after each step, weakly seen texels, and
-            texels finer than their pixels' footprints, move towards their seen neighbours
-            (:mod:`diffenv.fit.prior`); None or 0: off (off without ``jitter`` too).
+        coverage_prior (float | str | None): in [0, 1]; after each step, weakly seen texels,
+            and texels finer than their pixels' footprints, move towards their seen
+            neighbours (:mod:`diffenv.fit.prior`); None or 0: off (off without ``jitter``
+            too); "auto": off behind rough conductors of α ≥ 0.1 (:mod:`diffenv.fit.auto`),
+            else :data:`DEFAULT_COVERAGE_PRIOR`.
         average (float | None): β in [0, 1) of the moving average of the iterates that the
             fit reports (callbacks, the result, outputs, each level's start), carried across
             levels (:class:`~.checkpoint.Optimiser`); the losses are the renders' at the
@@ -220,18 +226,22 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
             with changed settings (named). KeyboardInterrupt: re-raised after saving.
     """
     started = time.perf_counter()      # the set-up (init "targets", coverage) is fit time
+    wide = wide_lobes(scene, params)
     optimisation = Optimisation.checked(OWNER, iterations, loss, spp, seed, views_per_iteration,
                                         schedule, beta_1, beta_2, jitter, decorrelate,
-                                        levels, coverage_floor, coverage_prior, average)
+                                        levels, coverage_floor,
+                                        coverage_prior_for(coverage_prior, wide), average)
     reporting = Reporting.checked(OWNER, output_dir, checkpoint_interval, log_interval, resume,
                                   progress, callback, comparison)
     bounds = Bounds.checked(OWNER, radiance_range, height_bound)
     _checks.choice(OWNER, "smoothness_scale", smoothness_scale, SMOOTHNESS_SCALES)
     views = build_views(OWNER, scene, targets, optimisation.loss)
-    fitted = build_parameters(OWNER, scene, params, lr, init, parameterization, smoothness,
+    resolved = smoothness_for(smoothness, wide,
+                              lambda: black_data_term(optimisation.loss, views))
+    fitted = build_parameters(OWNER, scene, params, lr, init, parameterization, resolved,
                               bounds, lambda name: _from_targets(scene, name, views,
                                                                  optimisation.spp))
-    if smoothness_scale == "targets":
+    if smoothness_scale == "targets" and resolved is smoothness:    # "auto" is relative
         fitted = scaled_smoothness(fitted, _black_scale(optimisation.loss, views))
     run = _Run.start(scene, fitted, views, optimisation, reporting, bounds, started)
     try:

@@ -68,7 +68,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "file (.npy, .exr)")
     parser.add_argument("--parameterization", choices=PARAMETERIZATIONS, default="auto",
                         help="log or linear texels (auto: log for environments)")
-    parser.add_argument("--smoothness", default=None, help="tv[:WEIGHT] or laplacian[:WEIGHT]")
+    parser.add_argument("--smoothness", default="auto",
+                        help="tv[:WEIGHT], laplacian[:WEIGHT], none, or auto (TV on the "
+                             "environment behind rough conductors of alpha >= 0.1; "
+                             "diffenv.fit.auto)")
     parser.add_argument("--smoothness-scale", choices=SMOOTHNESS_SCALES, default="absolute",
                         help="the smoothness weight as given, or times the data term of a "
                              "black render (targets: the same balance at any brightness)")
@@ -81,10 +84,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="scale the steps of barely seen texels (the fraction of the "
                              "median texel's information at which they take full steps; 0: "
                              "only freeze unseen texels; none: plain Adam)")
-    parser.add_argument("--coverage-prior", default=str(DEFAULT_COVERAGE_PRIOR),
+    parser.add_argument("--coverage-prior", default="auto",
                         help="pull barely covered texels, and texels finer than the pixels' "
                              "footprints, towards their neighbours at this rate in [0, 1] "
-                             "(diffenv.fit.prior; 0 or none: off)")
+                             "(diffenv.fit.prior; 0 or none: off; auto: off behind rough "
+                             "conductors of alpha >= 0.1, else "
+                             f"{DEFAULT_COVERAGE_PRIOR})")
     parser.add_argument("--average", default=str(DEFAULT_AVERAGE),
                         help="report the moving average of the iterates with this decay in "
                              "[0, 1) (fit(average=); 0 or none: the last iterate)")
@@ -148,8 +153,10 @@ def _parse_floor(text: str, flag: str = "--coverage-floor", allowed: str = "in [
 
 
 def _parse_smoothness(text: str | None):
-    if text is None:
+    if text is None or text.lower() == "none":
         return None
+    if text.lower() == "auto":
+        return "auto"
     kind, _, weight = text.partition(":")
     try:
         return (kind, float(weight) if weight else 1.0)
@@ -227,7 +234,8 @@ def run(args) -> int:
                      smoothness_scale=args.smoothness_scale, schedule=args.schedule,
                      levels=_parse_levels(args.levels),
                      coverage_floor=_parse_floor(args.coverage_floor),
-                     coverage_prior=_parse_floor(args.coverage_prior, "--coverage-prior"),
+                     coverage_prior=("auto" if args.coverage_prior.lower() == "auto" else
+                                     _parse_floor(args.coverage_prior, "--coverage-prior")),
                      average=_parse_floor(args.average, "--average", "in [0, 1)"),
                      output_dir=args.output, checkpoint_interval=args.checkpoint_every,
                      log_interval=args.log_every, resume=args.resume,

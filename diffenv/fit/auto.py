@@ -1,0 +1,73 @@
+"""The ``"auto"`` defaults of :func:`diffenv.fit.fit`'s prior and smoothness: by what the views see.
+
+The coverage-weighted diffusion prior (:mod:`diffenv.fit.prior`) pulls a texel towards its
+neighbours where its pixels' footprints span several texels. Behind a mirror that is a lat-long
+pole row or the rim; behind a rough conductor whose lobes are wide (GGX α ≥
+:data:`WIDE_LOBE_ALPHA`: at α = 0.2 the reflected lobe is ~15° wide at half maximum) nearly
+every texel of a 6×128² cube is finer than every footprint that sees it, so the prior diffuses
+the whole map and blurs its edges (a sky's horizon). An edge-keeping total-variation term
+(Rudin, Osher & Fatemi 1992) holds the walk of the weakly constrained patterns instead and
+lets the data keep the edge. Measured on a sunless 6×128² sky from 12 Mitsuba views of an
+α = 0.2 sphere, 600 iterations (experiments/fit_envmap.py, docs/conventions.md §11): the
+prior and no TV 16.9 dB over the seen texels after a best of 22.0; TV 0.03 and no prior
+28.0 dB, no fall; TV 0.01 / 0.1 without the prior 26.6 / 25.9 dB *(development)*.
+
+So ``"auto"`` resolves to
+
+* when every object of the scene is a ``rough_mirror`` with α ≥ :data:`WIDE_LOBE_ALPHA` and
+  only the environment is fitted: no coverage prior, and TV on the environment with the weight
+  :data:`WIDE_LOBE_TV` times the data term of a black render (for L2 the targets' mean
+  square: 0.2 × 0.16 ≈ 0.03 on that sky, and the same balance of data and prior for a sky
+  k times as bright, :func:`diffenv.fit.params.scaled_smoothness`);
+* otherwise: the prior at :data:`~diffenv.fit.prior.DEFAULT_RATE` and no smoothness term
+  (mirrors, diffuse objects, height maps: the measured defaults of the other studies).
+
+An explicit ``smoothness`` or ``coverage_prior`` (None included) is kept as given.
+"""
+
+from __future__ import annotations
+
+from .prior import DEFAULT_RATE
+
+__all__ = ["AUTO", "WIDE_LOBE_ALPHA", "WIDE_LOBE_TV", "wide_lobes", "coverage_prior_for",
+           "smoothness_for"]
+
+#: The value of ``smoothness`` and ``coverage_prior`` that asks for this module's choice.
+AUTO = "auto"
+#: GGX α from which a rough conductor's lobes are wide enough that the prior blurs the map.
+WIDE_LOBE_ALPHA = 0.1
+#: The environment's TV weight under wide lobes, relative to the data term of a black render.
+WIDE_LOBE_TV = 0.2
+
+
+def _is_auto(value) -> bool:
+    return isinstance(value, str) and value == AUTO
+
+
+def wide_lobes(scene, params) -> bool:
+    """Whether ``"auto"`` chooses TV without the prior: ``params`` (fit()'s: a name or a
+    sequence of names; anything else is fit()'s to refuse) is only ``"environment"`` and every
+    object is a ``rough_mirror`` of α ≥ :data:`WIDE_LOBE_ALPHA` (module docstring)."""
+    names = [params] if isinstance(params, str) else (
+        list(params) if isinstance(params, (list, tuple)) else None)
+    objects = list(getattr(scene, "objects", ()))
+    return (names == ["environment"] and len(objects) > 0
+            and all(o.material.kind == "rough_mirror"
+                    and float(o.material.alpha) >= WIDE_LOBE_ALPHA for o in objects))
+
+
+def coverage_prior_for(value, wide: bool):
+    """``coverage_prior`` with ``"auto"`` resolved (None under wide lobes, else the default
+    rate); any other value unchanged (checked by :class:`~.settings.Optimisation`)."""
+    if not _is_auto(value):
+        return value
+    return None if wide else DEFAULT_RATE
+
+
+def smoothness_for(value, wide: bool, black_scale):
+    """``smoothness`` with ``"auto"`` resolved: ``{"environment": ("tv", WIDE_LOBE_TV ×
+    black_scale())}`` under wide lobes (``black_scale``: a callable, evaluated only then; 0
+    for black targets, a zero weight, i.e. no term), else None; any other value unchanged."""
+    if not _is_auto(value):
+        return value
+    return {"environment": ("tv", WIDE_LOBE_TV * black_scale())} if wide else None
