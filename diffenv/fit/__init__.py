@@ -14,7 +14,7 @@ One job per module:
   of an iteration;
 * :mod:`~diffenv.fit.loss`: data terms, decorrelated gradients and the NaN/Inf guard;
 * :mod:`~diffenv.fit.settings`: the checked options; :mod:`~diffenv.fit.schedule`: the
-  learning-rate schedules;
+  learning-rate schedules; :mod:`~diffenv.fit.auto`: the ``"auto"`` smoothness and prior;
 * :mod:`~diffenv.fit.pyramid`: coarse-to-fine levels and the resampling between them;
   :mod:`~diffenv.fit.stage`: one level's parameters, optimiser and step scales;
 * :mod:`~diffenv.fit.checkpoint`: the optimiser (Adam's state) and ``checkpoint.npz``;
