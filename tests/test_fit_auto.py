@@ -13,6 +13,8 @@ from diffenv.maps import LatLongMap
 from diffenv.render import render
 from diffenv.scene_toml import scene_from_dict
 
+#: Tolerances of test02 (its docstring).
+SAME, APART = 1e-6, 1e-3
 CAMERA = {"origin": [0, 0, 4], "fov": 40, "width": 12, "height": 12}
 
 
@@ -65,11 +67,13 @@ def _fit(scene, target, output=None, **settings):
 
 
 def test02_auto_is_the_explicit_setting_it_names(tmp_path):
-    """Behind a GGX alpha 0.2 sphere the defaults fit exactly what TV 0.2 x the targets' L2
-    term without the prior fits (bitwise: the same renders and steps), and the fingerprint
-    records that weight (0.2 x the targets' mean square) and no prior; smoothness_scale=
-    "targets" does not scale the "auto" weight a second time. Behind a mirror the defaults
-    are the prior at its rate without TV. Jittered samples (the prior is off without)."""
+    """Behind a GGX alpha 0.2 sphere the defaults fit what TV 0.2 x the targets' L2 term
+    without the prior fits, and the fingerprint records that weight (0.2 x the targets' mean
+    square) and no prior; smoothness_scale="targets" does not scale the "auto" weight a second
+    time. Behind a mirror the defaults are the prior at its rate without TV. Jittered samples
+    (the prior is off without). "The same fit": within SAME, the run-to-run spread of the
+    multi-threaded float32 scatter-adds (their order varies: a few ulp, 6e-8 measured); the
+    alternatives (prior on or off, TV or none) differ by > APART (8e-3 to 8e-2 measured)."""
     glossy = scene_of(sphere("rough_mirror", 0.2))
     target = np.array(render(glossy, spp=4, seed=9))
     mean_square = float(np.mean(target.astype(np.float64) ** 2))
@@ -78,8 +82,8 @@ def test02_auto_is_the_explicit_setting_it_names(tmp_path):
                     smoothness=("tv", WIDE_LOBE_TV), smoothness_scale="targets",
                     coverage_prior=None)
     relative = _fit(scene_of(sphere("rough_mirror", 0.2)), target, smoothness_scale="targets")
-    np.testing.assert_array_equal(auto, explicit)
-    np.testing.assert_array_equal(auto, relative)
+    np.testing.assert_allclose(auto, explicit, rtol=0, atol=SAME)
+    np.testing.assert_allclose(auto, relative, rtol=0, atol=SAME)
     record = json.loads((tmp_path / "auto" / "metadata.json").read_text())["diffenv_fit"]
     assert record["coverage_prior"] is None, record
     assert record["smoothness"][0][0] == "tv", record
@@ -90,13 +94,16 @@ def test02_auto_is_the_explicit_setting_it_names(tmp_path):
     prior = _fit(scene_of(sphere("rough_mirror", 0.2)), target,
                  smoothness=("tv", WIDE_LOBE_TV), smoothness_scale="targets",
                  coverage_prior=DEFAULT_COVERAGE_PRIOR)
-    assert np.abs(prior - auto).max() > 1e-6
+    assert np.abs(prior - auto).max() > APART
     mirror = scene_of(sphere("mirror"))
     target = np.array(render(mirror, spp=4, seed=9))
-    np.testing.assert_array_equal(
-        _fit(scene_of(sphere("mirror")), target),
-        _fit(scene_of(sphere("mirror")), target, smoothness=None,
-             coverage_prior=DEFAULT_COVERAGE_PRIOR))
+    defaults = _fit(scene_of(sphere("mirror")), target)
+    np.testing.assert_allclose(defaults, _fit(scene_of(sphere("mirror")), target,
+                                              smoothness=None,
+                                              coverage_prior=DEFAULT_COVERAGE_PRIOR),
+                               rtol=0, atol=SAME)
+    unpriored = _fit(scene_of(sphere("mirror")), target, smoothness=None, coverage_prior=None)
+    assert np.abs(defaults - unpriored).max() > APART
 
 
 def test03_auto_with_black_targets_adds_no_term():
