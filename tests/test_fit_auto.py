@@ -38,7 +38,8 @@ def scene_of(*objects):
 def test01_wide_lobes_only_behind_rough_conductors_of_alpha_from_0_1():
     """TV without the prior is chosen only when the environment alone is fitted and every
     object is a rough_mirror of alpha >= 0.1; a mirror, a narrow lobe, a diffuse neighbour,
-    another fitted map or a parameter fit() will refuse keep the prior."""
+    another fitted map or a parameter fit() will refuse keep the prior; a numpy alpha counts,
+    a malformed one is left to the renderer to refuse (not wide)."""
     glossy = scene_of(sphere("rough_mirror", 0.2))
     assert wide_lobes(glossy, "environment") and wide_lobes(glossy, ["environment"])
     assert wide_lobes(scene_of(sphere("rough_mirror", 0.1)), ("environment",))
@@ -50,6 +51,10 @@ def test01_wide_lobes_only_behind_rough_conductors_of_alpha_from_0_1():
     assert wide_lobes(bumped, "environment")
     assert not wide_lobes(bumped, ["environment", "objects.0.bump"])
     assert not wide_lobes(glossy, 3)           # fit() names the bad parameter itself
+    glossy.objects[0].material.alpha = np.float32(0.3)          # a numpy scalar counts
+    assert wide_lobes(glossy, "environment")
+    glossy.objects[0].material.alpha = "rough"                  # the renderer's to refuse
+    assert not wide_lobes(glossy, "environment")
     # explicit values (None included) are kept; "auto" resolves
     assert coverage_prior_for(None, False) is None and coverage_prior_for(0.2, True) == 0.2
     assert coverage_prior_for("auto", True) is None

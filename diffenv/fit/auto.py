@@ -31,6 +31,8 @@ An explicit ``smoothness`` or ``coverage_prior`` (None included) is kept as give
 
 from __future__ import annotations
 
+import numbers
+
 from .prior import DEFAULT_RATE
 
 __all__ = ["AUTO", "WIDE_LOBE_ALPHA", "WIDE_LOBE_TV", "wide_lobes", "coverage_prior_for",
@@ -55,9 +57,11 @@ def wide_lobes(scene, params) -> bool:
     names = [params] if isinstance(params, str) else (
         list(params) if isinstance(params, (list, tuple)) else None)
     objects = list(getattr(scene, "objects", ()))
+    # a malformed alpha is the renderer's to refuse (with its message): here it is not wide
     return (names == ["environment"] and len(objects) > 0
             and all(o.material.kind == "rough_mirror"
-                    and float(o.material.alpha) >= WIDE_LOBE_ALPHA for o in objects))
+                    and isinstance(o.material.alpha, numbers.Real)
+                    and o.material.alpha >= WIDE_LOBE_ALPHA for o in objects))
 
 
 def coverage_prior_for(value, wide: bool):
