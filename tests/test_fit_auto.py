@@ -38,23 +38,26 @@ def scene_of(*objects):
 def test01_wide_lobes_only_behind_rough_conductors_of_alpha_from_0_1():
     """TV without the prior is chosen only when the environment alone is fitted and every
     object is a rough_mirror of alpha >= 0.1; a mirror, a narrow lobe, a diffuse neighbour,
-    another fitted map or a parameter fit() will refuse keep the prior; a numpy alpha counts,
+    another fitted map keep the prior (fit() checks the names before); a numpy alpha counts,
     a malformed one is left to the renderer to refuse (not wide)."""
     glossy = scene_of(sphere("rough_mirror", 0.2))
-    assert wide_lobes(glossy, "environment") and wide_lobes(glossy, ["environment"])
-    assert wide_lobes(scene_of(sphere("rough_mirror", 0.1)), ("environment",))
-    assert not wide_lobes(scene_of(sphere("rough_mirror", 0.05)), "environment")
-    assert not wide_lobes(scene_of(sphere("mirror")), "environment")
-    assert not wide_lobes(scene_of(sphere("rough_mirror", 0.5), sphere("diffuse")),
-                          "environment")
+    env = ["environment"]
+    assert wide_lobes(glossy, env)
+    assert wide_lobes(scene_of(sphere("rough_mirror", 0.1)), env)
+    assert not wide_lobes(scene_of(sphere("rough_mirror", 0.05)), env)
+    assert not wide_lobes(scene_of(sphere("mirror")), env)
+    assert not wide_lobes(scene_of(sphere("rough_mirror", 0.5), sphere("diffuse")), env)
     bumped = scene_of(sphere("rough_mirror", 0.2, bump=True))
-    assert wide_lobes(bumped, "environment")
+    assert wide_lobes(bumped, env)
     assert not wide_lobes(bumped, ["environment", "objects.0.bump"])
-    assert not wide_lobes(glossy, 3)           # fit() names the bad parameter itself
+    # fit() checks the names first (params.check_names) and refuses what is not a name
+    with pytest.raises(ValueError, match="params lists a parameter twice"):
+        fit(glossy, [Target(np.zeros((12, 12, 3), np.float32))],
+            params=["environment", "environment"], iterations=1)
     glossy.objects[0].material.alpha = np.float32(0.3)          # a numpy scalar counts
-    assert wide_lobes(glossy, "environment")
+    assert wide_lobes(glossy, env)
     glossy.objects[0].material.alpha = "rough"                  # the renderer's to refuse
-    assert not wide_lobes(glossy, "environment")
+    assert not wide_lobes(glossy, env)
     # explicit values (None included) are kept; "auto" resolves
     assert coverage_prior_for(None, False) is None and coverage_prior_for(0.2, True) == 0.2
     assert coverage_prior_for("auto", True) is None

@@ -48,7 +48,7 @@ import numpy as np
 from .. import _checks
 from .._signals import deferred_interrupt
 from ..render.sampled import light_tables_from
-from .auto import AUTO, coverage_prior_for, smoothness_for, wide_lobes
+from .auto import AUTO, coverage_prior_for, is_auto, smoothness_for, wide_lobes
 from .checkpoint import CHECKPOINT_NAME, fingerprint, load_checkpoint
 from .coverage import backproject, texel_coverage
 from .history import History
@@ -58,7 +58,8 @@ from .loss import (GRADIENT_LIMIT, LOSSES, black_data_term, data_loss, decorrela
 from .outputs import write_outputs
 from .photometric import photometric_heights
 from .params import (PARAMETERIZATIONS, SMOOTHNESS, SMOOTHNESS_SCALES, Bounds, Parameter,
-                     build_parameters, resolve_parameter, scaled_smoothness, scene_maps,
+                     build_parameters, check_names, resolve_parameter, scaled_smoothness,
+                     scene_maps,
                      smoothness_loss)
 from .prior import DEFAULT_RATE
 from .pyramid import LevelPlan, resample
@@ -226,7 +227,7 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
             with changed settings (named). KeyboardInterrupt: re-raised after saving.
     """
     started = time.perf_counter()      # the set-up (init "targets", coverage) is fit time
-    wide = wide_lobes(scene, params)
+    wide = wide_lobes(scene, check_names(OWNER, scene, params))
     optimisation = Optimisation.checked(OWNER, iterations, loss, spp, seed, views_per_iteration,
                                         schedule, beta_1, beta_2, jitter, decorrelate,
                                         levels, coverage_floor,
@@ -241,7 +242,7 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
     fitted = build_parameters(OWNER, scene, params, lr, init, parameterization, resolved,
                               bounds, lambda name: _from_targets(scene, name, views,
                                                                  optimisation.spp))
-    if smoothness_scale == "targets" and resolved is smoothness:    # "auto" is relative
+    if smoothness_scale == "targets" and not is_auto(smoothness):   # "auto" is relative
         fitted = scaled_smoothness(fitted, _black_scale(optimisation.loss, views))
     run = _Run.start(scene, fitted, views, optimisation, reporting, bounds, started)
     try:

@@ -35,8 +35,8 @@ import numbers
 
 from .prior import DEFAULT_RATE
 
-__all__ = ["AUTO", "WIDE_LOBE_ALPHA", "WIDE_LOBE_TV", "wide_lobes", "coverage_prior_for",
-           "smoothness_for"]
+__all__ = ["AUTO", "WIDE_LOBE_ALPHA", "WIDE_LOBE_TV", "is_auto", "wide_lobes",
+           "coverage_prior_for", "smoothness_for"]
 
 #: The value of ``smoothness`` and ``coverage_prior`` that asks for this module's choice.
 AUTO = "auto"
@@ -46,17 +46,16 @@ WIDE_LOBE_ALPHA = 0.1
 WIDE_LOBE_TV = 0.2
 
 
-def _is_auto(value) -> bool:
+def is_auto(value) -> bool:
+    """Whether ``value`` asks for this module's choice (``"auto"``)."""
     return isinstance(value, str) and value == AUTO
 
 
-def wide_lobes(scene, params) -> bool:
-    """Whether ``"auto"`` chooses TV without the prior: ``params`` (fit()'s: a name or a
-    sequence of names; anything else is fit()'s to refuse) is only ``"environment"`` and every
-    object is a ``rough_mirror`` of α ≥ :data:`WIDE_LOBE_ALPHA` (module docstring)."""
-    names = [params] if isinstance(params, str) else (
-        list(params) if isinstance(params, (list, tuple)) else None)
-    objects = list(getattr(scene, "objects", ()))
+def wide_lobes(scene, names: list[str]) -> bool:
+    """Whether ``"auto"`` chooses TV without the prior: the fitted ``names``
+    (:func:`~.params.check_names`'s list) are only ``"environment"`` and every object of the
+    Scene is a ``rough_mirror`` of α ≥ :data:`WIDE_LOBE_ALPHA` (module docstring)."""
+    objects = list(scene.objects)
     # a malformed alpha is the renderer's to refuse (with its message): here it is not wide
     return (names == ["environment"] and len(objects) > 0
             and all(o.material.kind == "rough_mirror"
@@ -67,7 +66,7 @@ def wide_lobes(scene, params) -> bool:
 def coverage_prior_for(value, wide: bool):
     """``coverage_prior`` with ``"auto"`` resolved (None under wide lobes, else the default
     rate); any other value unchanged (checked by :class:`~.settings.Optimisation`)."""
-    if not _is_auto(value):
+    if not is_auto(value):
         return value
     return None if wide else DEFAULT_RATE
 
@@ -76,6 +75,6 @@ def smoothness_for(value, wide: bool, black_scale):
     """``smoothness`` with ``"auto"`` resolved: ``{"environment": ("tv", WIDE_LOBE_TV ×
     black_scale())}`` under wide lobes (``black_scale``: a callable, evaluated only then; 0
     for black targets, a zero weight, i.e. no term), else None; any other value unchanged."""
-    if not _is_auto(value):
+    if not is_auto(value):
         return value
     return {"environment": ("tv", WIDE_LOBE_TV * black_scale())} if wide else None

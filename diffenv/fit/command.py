@@ -4,9 +4,10 @@
 [--masks m.png ...] --param environment [--param objects.0.bump] --iterations N --lr X
 [--loss l2|l1|relative|log] [--spp N] [--seed S] [--views K]
 [--init scene|constant|targets|VALUE|FILE]
-[--parameterization auto|log|linear] [--smoothness tv:1e-3]
+[--parameterization auto|log|linear] [--smoothness auto|none|tv:1e-3]
 [--smoothness-scale absolute|targets] [--schedule warmup_cosine|
 constant|cosine|exponential] [--levels auto|L|F,F,...] [--coverage-floor X|none]
+[--coverage-prior auto|none|X]
 [--checkpoint-every N] [--log-every N] -o DIR [--resume] [--no-progress]
 [--shared-samples] [--width W] [--height H] [--force]``
 
@@ -35,6 +36,7 @@ from ..commands.common import CliError, check_size_overrides, load_scene_file
 from . import (CHECKPOINT_NAME, DEFAULT_AVERAGE, DEFAULT_COVERAGE_FLOOR,
                DEFAULT_COVERAGE_PRIOR, DEFAULT_SCHEDULE, LOSSES,
                PARAMETERIZATIONS, SCHEDULES, SMOOTHNESS, SMOOTHNESS_SCALES, Target, fit)
+from .auto import AUTO
 
 __all__ = ["HELP", "configure", "run"]
 
@@ -155,8 +157,8 @@ def _parse_floor(text: str, flag: str = "--coverage-floor", allowed: str = "in [
 def _parse_smoothness(text: str | None):
     if text is None or text.lower() == "none":
         return None
-    if text.lower() == "auto":
-        return "auto"
+    if text.lower() == AUTO:
+        return AUTO
     kind, _, weight = text.partition(":")
     try:
         return (kind, float(weight) if weight else 1.0)
@@ -234,7 +236,7 @@ def run(args) -> int:
                      smoothness_scale=args.smoothness_scale, schedule=args.schedule,
                      levels=_parse_levels(args.levels),
                      coverage_floor=_parse_floor(args.coverage_floor),
-                     coverage_prior=("auto" if args.coverage_prior.lower() == "auto" else
+                     coverage_prior=(AUTO if args.coverage_prior.lower() == AUTO else
                                      _parse_floor(args.coverage_prior, "--coverage-prior")),
                      average=_parse_floor(args.average, "--average", "in [0, 1)"),
                      output_dir=args.output, checkpoint_interval=args.checkpoint_every,

@@ -44,7 +44,7 @@ from ..scene import Scene
 from ..shading.bump import HeightMap, NormalMap
 
 __all__ = ["SMOOTHNESS", "PARAMETERIZATIONS", "TV_EPSILON", "Bounds", "Parameter",
-           "resolve_parameter", "scene_maps", "build_parameters", "smoothness_loss",
+           "resolve_parameter", "scene_maps", "check_names", "build_parameters", "smoothness_loss",
            "SMOOTHNESS_SCALES", "scaled_smoothness",
            "grid_layout"]
 
@@ -240,7 +240,9 @@ def _neighbour_pairs(shape: tuple) -> tuple[mi.UInt32, mi.UInt32]:
     return mi.UInt32(np.concatenate(first)), mi.UInt32(np.concatenate(second))
 
 
-def _check_names(owner: str, scene, names) -> list[str]:
+def check_names(owner: str, scene, names) -> list[str]:
+    """``names`` (a name or a sequence of names) as a list, checked: ``scene`` is a Scene, at
+    least one name, none twice (each is resolved by :func:`resolve_parameter`)."""
     if not isinstance(scene, Scene):
         raise TypeError(f"{owner}: scene must be a diffenv.Scene, got {type(scene).__name__}")
     names = [names] if isinstance(names, str) else list(names)
@@ -263,7 +265,7 @@ def build_parameters(owner: str, scene, names, lr, init, parameterization, smoot
     Raises:
         ValueError, TypeError, FileNotFoundError: see :func:`diffenv.fit.fit`.
     """
-    names = _check_names(owner, scene, names)
+    names = check_names(owner, scene, names)
     resolved = {n: resolve_parameter(scene, n) for n in names}
     rates = _per_parameter(owner, "lr", lr, names,
                            lambda n, v: _checks.positive(owner, f"lr for {n!r}", v))
