@@ -11,8 +11,8 @@ lets the data keep the edge. Measured on a sunless 6×128² sky from 12 Mitsuba 
 α = 0.2 sphere, 600 iterations (experiments/fit_envmap.py, docs/conventions.md §11): the
 prior and no TV 16.9 dB over the seen texels after a best of 22.0; TV 0.03 and no prior
 28.0 dB, no fall; TV 0.01 / 0.1 without the prior 26.6 / 25.9 dB *(development)*; at
-α = 0.1 the two choices tie (28.3 dB), at α = 0.5 TV wins 21.2 to 17.7 dB (300 iterations,
-development). Under a sun the targets' mean square is the highlight's: the relative weight
+α = 0.1 and 0.5 (300 iterations) TV without the prior 28.3 and 21.2 dB, the prior alone 22.0
+and 17.7 dB, falling 2.65 and 0.96 dB after its best. Under a sun the targets' mean square is the highlight's: the relative weight
 then keeps the halo a fit from a flat map grows without TV out of the sky, and holds the
 sky near where it starts (docs/conventions.md §11, README).
 
