@@ -203,7 +203,21 @@ SKY_CONFIGS = {
     # Not a start a user has: how far the fit walks away from the answer on the gradients'
     # noise alone (one level, so that no coarse level renders a blurred sun).
     "from the true map, one level": dict(init="truth", levels=1),
+    # Not a start a user has either: the true sun disk (texels above SUN_DISK_LEVEL) in the
+    # flat 0.5 sky, to tell the sun's part of the problem from the sky's.
+    "from the true sun in a flat sky, TV 0.03, one level": dict(
+        init="true sun", smoothness=("tv", 0.03), levels=1),
+    "from the true sun in a flat sky, defaults, one level": dict(init="true sun", levels=1),
+    # The start a user has that does what the true sun does (diffenv.fit.sun): the sun's
+    # direction from the targets, then the texels around it alone.
+    "init sun, TV 0.03, one level": dict(init="sun", smoothness=("tv", 0.03), levels=1),
+    "init sun, TV 0.03, one level, spp 4": dict(init="sun", smoothness=("tv", 0.03),
+                                                levels=1, spp=4),
 }
+
+#: Radiance above which a texel of the true sky belongs to the sun's disk and rim (the disk
+#: is 2·10⁴, its glow below 5, the sky below 1).
+SUN_DISK_LEVEL = 50.0
 
 
 #: Texels closer to the sun's centre than 3 sun radii (its disk and rim with a margin) plus
@@ -349,6 +363,9 @@ def sky_fit(scene, images, truth, score, config, args):
     settings = {"init": 0.5, "lr": args.sky_lr, **config}
     if isinstance(settings["init"], str) and settings["init"] == "truth":
         settings["init"] = truth
+    elif isinstance(settings["init"], str) and settings["init"] == "true sun":
+        disk = truth.max(axis=-1, keepdims=True) > SUN_DISK_LEVEL
+        settings["init"] = np.where(disk, truth, 0.5).astype(truth.dtype)
     result = fit(scene, images, iterations=args.sky_iterations, seed=1, callback=tracker,
                  log_interval=args.eval_every, **settings)
     return tracker.rows, result, peak_rss_mib()

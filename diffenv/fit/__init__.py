@@ -24,6 +24,7 @@ One job per module:
   back-projected start of an environment (``init="targets"``);
   :mod:`~diffenv.fit.photometric`: the photometric-stereo start of a height map;
   :mod:`~diffenv.fit.prior`: the coverage-weighted diffusion prior;
+  :mod:`~diffenv.fit.sun`: ``init="sun"``, the sun of an environment fitted first, alone;
 * :mod:`~diffenv.fit.command`: the ``diffenv fit`` subcommand.
 
 Inside the loop nothing is read back to the host except at logging iterations (every
@@ -66,6 +67,7 @@ from .pyramid import LevelPlan, resample
 from .schedule import DEFAULT_SCHEDULE, SCHEDULES, schedule_factor
 from .settings import Optimisation, Reporting
 from .stage import Stage, build_stage, full_resolution, rendered_value
+from .sun import sun_start
 from .targets import Target, View, build_views, views_of_iteration
 
 __all__ = ["fit", "Target", "FitResult", "Progress", "resolve_parameter", "texel_coverage",
@@ -153,7 +155,7 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         smoothness_scale: str = "absolute", schedule=DEFAULT_SCHEDULE,
         levels="auto", coverage_floor: float | None = DEFAULT_COVERAGE_FLOOR,
         coverage_prior: float | str | None = AUTO,
-        average: float | None = DEFAULT_AVERAGE,
+        average: float | None = DEFAULT_AVERAGE, fixed=None,
         radiance_range: tuple = (1e-6, 1e12), height_bound: float = 1e3,
         beta_1: float = 0.9, beta_2: float = 0.999, output_dir=None,
         checkpoint_interval: int | None = 100, log_interval: int = 10, resume: bool = False,
@@ -178,6 +180,10 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
             array, or "targets" (environments: :func:`~.coverage.backproject` at ``spp``;
             height maps of diffuse objects under lights: photometric stereo,
             :func:`~.photometric.photometric_heights`).
+            "sun" (environments behind mirrors and rough conductors: the sun's direction
+            from the targets, then a short fit of the texels around it alone;
+            :func:`~.sun.sun_start`; pair it with an absolute smoothness such as
+            ``("tv", 0.03)``: "auto"'s weight follows the sun's highlight and holds the sky).
         parameterization (str | dict): "auto", "log" or "linear" (:mod:`diffenv.fit.params`).
         smoothness: "auto" (:mod:`diffenv.fit.auto`: TV on the environment behind rough
             conductors of α ≥ 0.1, else none), None, ("tv" | "laplacian", weight), or a dict
@@ -202,6 +208,9 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
             fit reports (callbacks, the result, outputs, each level's start), carried across
             levels (:class:`~.checkpoint.Optimiser`); the losses are the renders' at the
             iterates. None or 0: the last iterate.
+        fixed: None, or per parameter (or a dict by name) a mask of the texels to hold at
+            their start value: the map's data shape with or without its channel axis, bool or
+            numbers (nonzero holds); needs one resolution level (``levels=1``).
         radiance_range (tuple), height_bound (float): environment texels stay within
             (min, max), heights within ±height_bound.
         beta_1, beta_2 (float): Adam's moment decay rates.
@@ -241,7 +250,9 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
                               lambda: black_data_term(optimisation.loss, views))
     fitted = build_parameters(OWNER, scene, params, lr, init, parameterization, resolved,
                               bounds, lambda name: _from_targets(scene, name, views,
-                                                                 optimisation.spp))
+                                                                 optimisation.spp),
+                              fixed, lambda name: sun_start(scene, name, targets, views,
+                                                            optimisation))
     if smoothness_scale == "targets" and not is_auto(smoothness):   # "auto" is relative
         fitted = scaled_smoothness(fitted, _black_scale(optimisation.loss, views))
     run = _Run.start(scene, fitted, views, optimisation, reporting, bounds, started)
@@ -303,6 +314,11 @@ class _Run:
         interrupted fit's clock instead)."""
         plan = LevelPlan.checked(OWNER, optimisation.levels, optimisation.iterations,
                                  [p.map for p in params], [p.shape for p in params])
+        holding = [p.name for p in params if p.fixed is not None]
+        if holding and plan.count > 1:
+            raise ValueError(f"{OWNER}: fixed texels (for {holding}) need one resolution "
+                             f"level, got levels={optimisation.levels!r} ({plan.count} "
+                             f"levels); pass levels=1")
         fitted = {p.name for p in params}
         held = scene.replace(parameters={name: dr.detach(m.data) for name, m in
                                          scene_maps(scene).items() if name not in fitted})

@@ -48,7 +48,10 @@ def fingerprint(params: list[Parameter], views: list[View], optimisation: Optimi
                 bounds: Bounds, plan: LevelPlan) -> dict:
     """Every setting that changes the fit's numbers, as JSON-serialisable values."""
     o = optimisation
-    return {
+    held = {} if all(p.fixed is None for p in params) else {"fixed": [
+        None if p.fixed is None else hashlib.sha256(np.packbits(p.fixed).tobytes()).hexdigest()[:16]
+        for p in params]}
+    return {**held,
         "params": [p.name for p in params], "shapes": [list(p.shape) for p in params],
         "parameterization": [p.parameterization for p in params],
         "lr": [p.lr for p in params],

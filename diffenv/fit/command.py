@@ -3,7 +3,7 @@
 ``diffenv fit SCENE --targets a.exr [b.exr ...] [--cameras I ...] [--light-angles DEG ...]
 [--masks m.png ...] --param environment [--param objects.0.bump] --iterations N --lr X
 [--loss l2|l1|relative|log] [--spp N] [--seed S] [--views K]
-[--init scene|constant|targets|VALUE|FILE]
+[--init scene|constant|targets|sun|VALUE|FILE]
 [--parameterization auto|log|linear] [--smoothness auto|none|tv:1e-3]
 [--smoothness-scale absolute|targets] [--schedule warmup_cosine|
 constant|cosine|exponential] [--levels auto|L|F,F,...] [--coverage-floor X|none]
@@ -66,8 +66,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init", default="scene",
                         help="scene (the scene's map) | constant (environment: the targets' "
                              "mean; heights: 0) | targets (environment: the targets "
-                             "back-projected; heights: photometric stereo) | a number | a "
-                             "file (.npy, .exr)")
+                             "back-projected; heights: photometric stereo) | sun "
+                             "(environment behind mirrors or rough conductors: the sun "
+                             "first, in its own cap) | a number | a file (.npy, .exr)")
     parser.add_argument("--parameterization", choices=PARAMETERIZATIONS, default="auto",
                         help="log or linear texels (auto: log for environments)")
     parser.add_argument("--smoothness", default="auto",

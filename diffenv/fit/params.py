@@ -45,7 +45,7 @@ from ..shading.bump import HeightMap, NormalMap
 
 __all__ = ["SMOOTHNESS", "PARAMETERIZATIONS", "TV_EPSILON", "Bounds", "Parameter",
            "resolve_parameter", "scene_maps", "check_names", "build_parameters", "smoothness_loss",
-           "SMOOTHNESS_SCALES", "scaled_smoothness",
+           "SMOOTHNESS_SCALES", "scaled_smoothness", "check_fixed",
            "grid_layout"]
 
 SMOOTHNESS = ("tv", "laplacian")
@@ -126,6 +126,7 @@ class Parameter:
     shape: tuple
     initial: np.ndarray            # θ at iteration 0 (float32, the tensor's shape)
     pairs: tuple | None = None     # (first, second) neighbour indices for the smoothness term
+    fixed: np.ndarray | None = None  # texels held at their start (data shape, no channels)
 
     def value(self, theta: mi.TensorXf) -> mi.TensorXf:
         """The map tensor of the optimised variable θ."""
@@ -175,11 +176,16 @@ def _read_init_file(owner: str, name: str, path: Path, kind: str, shape: tuple) 
 
 
 def _initial_value(owner: str, name: str, init, kind: str, current: mi.TensorXf,
-                   from_targets=None) -> np.ndarray:
+                   from_targets=None, from_sun=None) -> np.ndarray:
     """The map tensor (radiance / heights) to start from, as numpy."""
     shape = tuple(current.shape)
     if isinstance(init, str) and init == "scene":
         array = np.asarray(current.numpy(), dtype=np.float32).reshape(shape)
+    elif isinstance(init, str) and init == "sun":
+        if kind != "environment" or from_sun is None:
+            raise ValueError(f"{owner}: init 'sun' (the sun fitted first, in its own cap) is "
+                             f"for environment maps; {name!r} is a {kind} map")
+        array = np.asarray(from_sun(name), dtype=np.float32).reshape(shape)
     elif isinstance(init, str) and init == "targets":
         if kind not in ("environment", "height") or from_targets is None:
             raise ValueError(f"{owner}: init 'targets' (back-projected targets, photometric "
@@ -194,8 +200,8 @@ def _initial_value(owner: str, name: str, init, kind: str, current: mi.TensorXf,
     elif isinstance(init, (numbers.Real, np.number)):
         array = np.full(shape, _checks.real(owner, f"init for {name!r}", init), np.float32)
     else:
-        raise TypeError(f"{owner}: init for {name!r} must be 'scene', a number, a file path or "
-                        f"an array, got {type(init).__name__}")
+        raise TypeError(f"{owner}: init for {name!r} must be 'scene', 'targets', 'sun', a "
+                        f"number, a file path or an array, got {type(init).__name__}")
     if array.shape != shape:
         if array.size == int(np.prod(shape)) and kind == "height":
             array = array.reshape(shape)       # [H, W] vs [H, W, 1]
@@ -255,12 +261,15 @@ def check_names(owner: str, scene, names) -> list[str]:
 
 
 def build_parameters(owner: str, scene, names, lr, init, parameterization, smoothness,
-                     bounds: Bounds, from_targets=None) -> list[Parameter]:
+                     bounds: Bounds, from_targets=None, fixed=None,
+                     from_sun=None) -> list[Parameter]:
     """The checked :class:`Parameter` of every name (each argument: a value or a dict by name).
 
     ``from_targets(name)`` gives the initial map of ``init="targets"``
     (:func:`diffenv.fit.coverage.backproject` for environments,
-    :func:`diffenv.fit.photometric.photometric_heights` for height maps).
+    :func:`diffenv.fit.photometric.photometric_heights` for height maps), ``from_sun(name)``
+    that of ``init="sun"`` (:func:`diffenv.fit.sun.sun_start`); ``fixed``: None, or a mask of
+    the texels to hold (:func:`check_fixed`).
 
     Raises:
         ValueError, TypeError, FileNotFoundError: see :func:`diffenv.fit.fit`.
@@ -272,6 +281,8 @@ def build_parameters(owner: str, scene, names, lr, init, parameterization, smoot
     inits = _per_parameter(owner, "init", init, names, lambda n, v: v)
     smooth = _per_parameter(owner, "smoothness", smoothness, names,
                             lambda n, v: _check_smoothness(owner, n, v))
+    holds = _per_parameter(owner, "fixed", fixed, names,
+                           lambda n, v: check_fixed(owner, n, v, resolved[n][0].data.shape))
 
     def check_parameterization(n, v):
         v = _checks.choice(owner, f"parameterization for {n!r}", v, PARAMETERIZATIONS)
@@ -286,14 +297,44 @@ def build_parameters(owner: str, scene, names, lr, init, parameterization, smoot
     params = []
     for n in names:
         obj, kind = resolved[n]
-        value = _initial_value(owner, n, inits[n], kind, obj.data, from_targets)
+        value = _initial_value(owner, n, inits[n], kind, obj.data, from_targets, from_sun)
         low, high = bounds.box(kind, modes[n])
         theta = np.log(np.maximum(value, bounds.radiance_min)) if modes[n] == "log" else value
         shape = tuple(obj.data.shape)
         params.append(Parameter(n, obj, kind, modes[n], low, high, rates[n], smooth[n], shape,
                                 np.clip(theta, low, high).astype(np.float32),
-                                _neighbour_pairs(shape) if smooth[n] is not None else None))
+                                _neighbour_pairs(shape) if smooth[n] is not None else None,
+                                holds[n]))
     return params
+
+
+def check_fixed(owner: str, name: str, mask, shape: tuple) -> np.ndarray | None:
+    """``fixed`` for parameter ``name`` of data ``shape``: None, or a mask (bool, or numbers
+    where nonzero holds) of the data's shape with or without its channel axis (channels
+    must agree: a texel is held whole), as a bool array of the shape without channels."""
+    if mask is None:
+        return None
+    if isinstance(mask, mi.TensorXf):
+        mask = mask.numpy()
+    try:
+        array = np.asarray(mask)
+    except (TypeError, ValueError) as error:
+        raise TypeError(f"{owner}: fixed for {name!r} must be an array of the map's texels, "
+                        f"got {type(mask).__name__}") from error
+    spatial = tuple(shape[:-1])
+    if array.dtype.kind not in "biuf":
+        raise TypeError(f"{owner}: fixed for {name!r} must hold booleans or numbers, got "
+                        f"dtype {array.dtype}")
+    if array.shape == tuple(shape):
+        held = array != 0
+        if not np.all(held == held[..., :1]):
+            raise ValueError(f"{owner}: fixed for {name!r} holds some channels of a texel and "
+                             f"not others; a texel is held whole")
+        return np.ascontiguousarray(held[..., 0])
+    if array.shape != spatial:
+        raise ValueError(f"{owner}: fixed for {name!r} has shape {list(array.shape)}; the "
+                         f"map's texels are {list(spatial)} (or {list(shape)} with channels)")
+    return np.ascontiguousarray(array != 0)
 
 
 #: What a smoothness weight is relative to: nothing, or the data term of a black render.

@@ -75,24 +75,30 @@ def _level_parameters(full: list[Parameter], plan: LevelPlan, level: int) -> lis
 
 def _coverage(held, params: list[Parameter], views, floor: float | None,
               prior: float | None):
-    """Per name: the step scales (None without a floor), the unseen mask (None without floor
-    and prior) and the prior's step (None without one)."""
+    """Per name: the step scales (None without a floor or fixed texels), the unseen mask
+    (None without floor and prior) and the prior's step (None without one). Fixed texels
+    (``Parameter.fixed``) get the scale 0 and no prior, as unseen ones do."""
     names = [p.name for p in params]
     scales, unseen, diffusion = (dict.fromkeys(names) for _ in range(3))
-    if floor is None and prior is None:
-        return scales, unseen, diffusion
-    probing = held.replace(parameters={p.name: p.value(mi.TensorXf(p.initial))
-                                       for p in params})
+    probing = None
+    if floor is not None or prior is not None:
+        probing = held.replace(parameters={p.name: p.value(mi.TensorXf(p.initial))
+                                           for p in params})
     for p in params:
-        probes = probe(probing, p.name, views)
-        info, hidden = probes.information, probes.unseen
-        if floor is not None:
-            scales[p.name] = mi.TensorXf(np.ascontiguousarray(
-                _broadcast(scales_of(info, hidden, floor), p.shape), dtype=np.float32))
-            unseen[p.name] = hidden
-        if prior is not None:
-            diffusion[p.name] = build_diffusion(p.map, p.shape, info, hidden, prior,
-                                                 probes.contrast)
+        held_still = np.zeros(p.shape[:-1], bool) if p.fixed is None else p.fixed
+        scale = 1.0 - held_still
+        if probing is not None:
+            probes = probe(probing, p.name, views)
+            info, hidden = probes.information, probes.unseen
+            if floor is not None:
+                scale = scale * scales_of(info, hidden, floor)
+                unseen[p.name] = hidden
+            if prior is not None:
+                diffusion[p.name] = build_diffusion(p.map, p.shape, info, hidden | held_still,
+                                                     prior, probes.contrast)
+        if floor is not None or p.fixed is not None:
+            scales[p.name] = mi.TensorXf(np.ascontiguousarray(_broadcast(scale, p.shape),
+                                                              dtype=np.float32))
     return scales, unseen, diffusion
 
 

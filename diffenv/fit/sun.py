@@ -1,0 +1,146 @@
+"""``init="sun"``: an environment fit behind glossy objects that puts the sun in first, alone.
+
+Why. Through a rough conductor (GGX α = 0.2: lobes ~15° wide) every texel within a lobe's
+width of the sun explains the sun's highlight almost as well as the sun's own texels. From
+a flat start the sun is ~10⁴ times too dark, and log-radiance Adam moves every texel under
+the highlight by about the learning rate per step, whatever its gradient's size (Kingma &
+Ba 2015, §2.1): the texels around the sun rise with it and form a halo that the data
+barely push back (the sky study, ``experiments/fit_envmap.py --sky --sky-alpha 0.2``: sky
+PSNR −7 to −17 dB). Started from the true sun disk in a flat sky, the same fit has no halo
+and a sun 3 % off is put right within 20 iterations: the halo is the price of a start whose
+sun is far too dark. So the start is built in three steps:
+
+1. **Where.** The targets are back-projected (:func:`~.coverage.backproject`) through
+   mirror copies of the scene's objects, which send each pixel to its mirror direction: a
+   glossy highlight lands around the sun's. The sun's direction is the luminance-weighted
+   mean direction of the texels above :data:`PEAK_SHARE` of the brightest one.
+2. **The sky's level.** The median of the targets' pixels (channel by channel, where their
+   masks keep them): the sun's highlight covers few of them (the sky study: 0.22, 0.35,
+   0.71 against the true sky's median texel 0.17, 0.32, 0.76; the back-projection's median,
+   0.47, 0.54, 0.81, carries the highlight spread by the lobes).
+3. **The sun alone.** A short :func:`~diffenv.fit.fit` in which only the texels within
+   :data:`CAP_DEGREES` (and :data:`CAP_TEXELS` texel spacings) of that direction move
+   (``fixed`` holds the rest at the level; no smoothness, no prior, one level,
+   :data:`SUN_LR` for :data:`SUN_ITERATIONS`): the sun's power and shape come in while no
+   other texel can stand in for it.
+
+The caller's fit then starts from that map (its own settings: with a sun, an absolute TV
+such as ``("tv", 0.03)``; the ``"auto"`` weight is relative to the targets' mean square,
+which is the sun's highlight, and holds the sky still).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+
+import drjit as dr
+import numpy as np
+
+from ..scene import Material
+from .coverage import backproject
+from .params import resolve_parameter
+
+__all__ = ["CAP_DEGREES", "CAP_TEXELS", "SUN_ITERATIONS", "SUN_LR", "PEAK_SHARE", "sun_direction",
+           "sun_cap", "sun_start"]
+
+#: Radius of the cap of texels the sun's fit moves: the 2° seed sun, its rim and a few
+#: texels of a 128² face for the direction's error (0.3° measured) and the glow.
+CAP_DEGREES = 6.0
+#: ... and at least this many median spacings of neighbouring texel centres, so that a coarse
+#: map's cap holds a few texels.
+CAP_TEXELS = 2.5
+#: Iterations and learning rate of the sun's fit: log-radiance Adam climbs ≈ lr per step,
+#: and ln(2·10⁴ / 0.5) ≈ 10.6 needs ~55 steps at 0.2; the rest settles the shape.
+SUN_ITERATIONS = 150
+SUN_LR = 0.2
+#: Texels of the mirror back-projection above this share of its brightest texel locate
+#: the sun.
+PEAK_SHARE = 0.5
+#: Rec. 709 luminance weights (linear RGB).
+_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+#: Materials a pixel's mirror direction means something for.
+_REFLECTORS = ("mirror", "rough_mirror")
+
+
+def _texel_directions(env) -> np.ndarray:
+    """Map-frame unit directions of every texel centre, ``[*spatial, 3]`` (float64)."""
+    shape = tuple(env.data.shape)
+    d = type(env)._texel_directions(shape, 0.5, 0.5)
+    return np.asarray(dr.ravel(d).numpy(), np.float64).reshape(shape[:-1] + (3,))
+
+
+def _mirrored(scene):
+    """A copy of ``scene`` whose mirrors and rough conductors are perfect mirrors (the
+    objects' other materials kept); refused when it has none."""
+    if not any(o.material.kind in _REFLECTORS for o in scene.objects):
+        raise ValueError("fit(): init 'sun' finds the sun in the reflections of mirror or "
+                         "rough_mirror objects; the scene has none (materials: "
+                         f"{sorted({o.material.kind for o in scene.objects})})")
+    mirrored = copy.copy(scene)
+    mirrored.objects = [dataclasses.replace(o, material=Material("mirror"))
+                        if o.material.kind in _REFLECTORS else o for o in scene.objects]
+    return mirrored
+
+
+def sun_direction(scene, name: str, views, spp: int) -> tuple[np.ndarray, np.ndarray]:
+    """(the sun's map-frame unit direction, the mirror back-projection it was found in,
+    shaped like the map's data) for environment ``name`` of ``scene`` from the fit's ``views``
+    (:class:`~diffenv.fit.targets.View`), module docstring step 1."""
+    mirrored = _mirrored(scene)
+    projected = backproject(mirrored, name, views, spp)
+    env, _ = resolve_parameter(scene, name)
+    luminance = projected[..., :3] @ _LUMINANCE if projected.shape[-1] >= 3 else \
+        projected[..., 0]
+    peak = luminance >= PEAK_SHARE * luminance.max()
+    directions = _texel_directions(env)
+    mean = (directions[peak] * luminance[peak][:, None]).sum(axis=0)
+    norm = np.linalg.norm(mean)
+    if not norm > 0:
+        raise ValueError("fit(): init 'sun' found no bright direction in the targets (their "
+                         "back-projection is black)")
+    return mean / norm, projected
+
+
+def sun_cap(env, direction, degrees: float = CAP_DEGREES) -> np.ndarray:
+    """Texels of ``env`` whose centre lies within ``degrees`` (and :data:`CAP_TEXELS` median
+    spacings of neighbouring texel centres) of the map-frame unit ``direction`` (bool, the
+    data shape without channels)."""
+    directions = _texel_directions(env)
+    neighbours = np.sum(directions[..., 1:, :] * directions[..., :-1, :], axis=-1)
+    spacing = float(np.median(np.arccos(np.clip(neighbours, -1, 1))))
+    radius = max(math.radians(degrees), CAP_TEXELS * spacing)
+    return directions @ np.asarray(direction, np.float64) > math.cos(radius)
+
+
+def _median_pixel(views, channels: int) -> np.ndarray:
+    """The median of the views' target pixels per channel, over the pixels their masks keep
+    (module docstring step 2)."""
+    kept = []
+    for view in views:
+        pixels = np.asarray(view.target.numpy(), np.float64).reshape(-1, channels)
+        if view.mask is not None:
+            pixels = pixels[np.asarray(view.mask.numpy()).reshape(-1, channels)[:, 0] > 0]
+        kept.append(pixels)
+    return np.median(np.concatenate(kept), axis=0)
+
+
+def sun_start(scene, name: str, targets, views, optimisation) -> np.ndarray:
+    """The start map of ``init="sun"`` (module docstring) for environment ``name``, from the
+    caller's ``targets`` (as given to :func:`~diffenv.fit.fit`), their checked ``views`` and
+    the caller's :class:`~.settings.Optimisation` (loss, spp, seed, sampling)."""
+    from . import fit                      # the package's fit(): this module is its part
+    direction, projected = sun_direction(scene, name, views, optimisation.spp)
+    env, _ = resolve_parameter(scene, name)
+    level = _median_pixel(views, projected.shape[-1])
+    start = np.broadcast_to(np.maximum(level, 1e-6), projected.shape).astype(np.float32)
+    # a copy of the map: the sub-fit writes its result into the map it fits
+    result = fit(scene.replace(parameters={name: env.data}), targets, params=[name],
+                 iterations=SUN_ITERATIONS, lr=SUN_LR, loss=optimisation.loss, spp=optimisation.spp,
+                 seed=optimisation.seed, views_per_iteration=optimisation.views_per_iteration,
+                 init={name: start}, smoothness=None, levels=1, coverage_prior=None,
+                 fixed={name: ~sun_cap(env, direction)}, jitter=optimisation.jitter,
+                 decorrelate=optimisation.decorrelate, checkpoint_interval=None,
+                 comparison=False)
+    return np.asarray(result.params[name].numpy(), np.float32).reshape(projected.shape)

@@ -1,0 +1,159 @@
+"""fit()'s ``fixed`` texels and ``init="sun"`` (diffenv/fit/sun.py)."""
+
+import math
+
+import numpy as np
+import pytest
+
+import diffenv  # noqa: F401  (sets the variant)
+from diffenv.fit import fit
+from diffenv.fit.sun import sun_direction
+from diffenv.fit.targets import build_views
+from diffenv.maps import LatLongMap
+from diffenv.render import render
+from diffenv.scene_toml import scene_from_dict
+
+CAMERA = {"origin": [0, 0, 4], "fov": 40, "width": 24, "height": 24}
+#: The sun of the glossy tests: towards the camera's side, so its highlight is on the sphere.
+SUN = np.array([0.3, 0.45, 0.84]) / np.linalg.norm([0.3, 0.45, 0.84])
+SKY, SUN_RADIANCE = 0.5, 2000.0
+
+
+def sphere_scene(material: str, **extra) -> "diffenv.Scene":
+    return scene_from_dict({"camera": CAMERA,
+                            "objects": [{"shape": "sphere", "material": material, **extra}]})
+
+
+def texel_directions(env) -> np.ndarray:
+    import drjit as dr
+    shape = tuple(env.data.shape)
+    d = type(env)._texel_directions(shape, 0.5, 0.5)
+    return np.asarray(dr.ravel(d).numpy(), np.float64).reshape(shape[:-1] + (3,))
+
+
+def sunny_sky(rows: int = 16):
+    """A flat lat-long sky with one bright texel, the one nearest :data:`SUN`; its index."""
+    sky = np.full((rows, 2 * rows, 3), SKY, np.float32)
+    index = np.unravel_index(np.argmax(texel_directions(LatLongMap(sky)) @ SUN), sky.shape[:2])
+    sky[index] = SUN_RADIANCE
+    return sky, index
+
+
+def targets_of(scene, truth, spp: int = 64):
+    scene.environment = LatLongMap(truth)
+    return [np.asarray(render(scene, spp=spp, seed=5))]
+
+
+def test01_fixed_texels_hold_their_start_exactly():
+    """A mirror fit with half its texels fixed: those keep the start value to float32's
+    rounding of exp(log x) (1e-6 relative), with and without the coverage prior (the mirror's
+    default), while the free texels the view sees move by far more (> 1e-2)."""
+    scene = sphere_scene("mirror")
+    truth = np.random.default_rng(3).uniform(0.2, 1.0, (8, 16, 3)).astype(np.float32)
+    images = targets_of(scene, truth)
+    fixed = np.zeros((8, 16), bool)
+    fixed[:, :8] = True
+    for prior in ("auto", None):
+        scene.environment = LatLongMap(np.full((8, 16, 3), 0.5, np.float32))
+        result = fit(scene, images, iterations=20, lr=0.1, init=0.5, levels=1, fixed=fixed,
+                     coverage_prior=prior, seed=2)
+        value = np.asarray(result.params["environment"].numpy()).reshape(8, 16, 3)
+        np.testing.assert_allclose(value[fixed], 0.5, rtol=1e-6)
+        assert np.max(np.abs(value[~fixed] - 0.5)) > 1e-2
+
+
+def test02_fixed_is_checked():
+    scene = sphere_scene("mirror")
+    images = targets_of(scene, np.full((8, 16, 3), 0.7, np.float32), spp=4)
+    cases = [(np.zeros((8, 15), bool), ValueError, "fixed for 'environment' has shape"),
+             (np.zeros((8, 16, 3), bool) | (np.arange(3) == 0), ValueError, "held whole"),
+             (np.array([["a"] * 16] * 8), TypeError, "booleans or numbers"),
+             ({"objects.0.bump": np.zeros((8, 16), bool)}, ValueError, "unknown parameter")]
+    for fixed, error, text in cases:
+        with pytest.raises(error, match=text):
+            fit(scene, images, iterations=1, init=0.5, levels=1, fixed=fixed)
+    with pytest.raises(ValueError, match="need one resolution level"):
+        fit(scene, images, iterations=4, init=0.5, levels=2, fixed=np.zeros((8, 16), bool))
+    # a mask with channels, all agreeing, is the same as one without
+    result = fit(scene, images, iterations=2, init=0.5, levels=1,
+                 fixed=np.ones((8, 16, 3), np.float32))
+    np.testing.assert_allclose(result.params["environment"].numpy(), 0.5, rtol=1e-6)
+
+
+def test03_sun_direction_from_a_glossy_highlight():
+    """The sun's direction from the back-projection through a mirror of the same sphere lies
+    within one texel spacing (11.25° on a 16-row map) of the bright texel, where a wrong
+    frame or a reflected direction the wrong way round is tens of degrees off."""
+    scene = sphere_scene("rough_mirror", alpha=0.2)
+    truth, index = sunny_sky()
+    images = targets_of(scene, truth)
+    direction, projected = sun_direction(scene, "environment", build_views(
+        "test", scene, images, "l2"), spp=4)
+    texel = texel_directions(LatLongMap(truth))[index]
+    angle = math.degrees(math.acos(np.clip(direction @ texel, -1, 1)))
+    assert angle < 180 / 16, angle
+    assert projected.shape == truth.shape
+
+
+def test04_init_sun_starts_from_the_sun_in_its_cap():
+    """fit(init="sun")'s start (the callback at iteration 0): every texel but those of one cap
+    is the one sky level (the targets' median pixel, within 20 % of the flat sky), the cap
+    lies around the bright texel (all its texels within 45°: the cap's radius on a 16-row map
+    is 2.5 spacings of ≤ 11.25°, the direction within a spacing; a cap elsewhere fails), and
+    the cap's power is within 30 % of the bright texel's (150 iterations from a level ~4000×
+    too dark; the lobe spreads the power over cap texels the data can hardly tell apart)."""
+    scene = sphere_scene("rough_mirror", alpha=0.2)
+    truth, index = sunny_sky()
+    images = targets_of(scene, truth)
+    starts = []
+    fit(scene, images, iterations=1, init="sun", smoothness=None, levels=1,
+        callback=lambda p: starts.append(np.asarray(p.params["environment"].numpy()))
+        if p.iteration == 0 else None)
+    start = starts[0].reshape(truth.shape)
+    level = np.median(images[0].reshape(-1, 3), axis=0)
+    np.testing.assert_allclose(level, SKY, rtol=0.2)
+    moved = np.any(np.abs(start - level) > 1e-6 * level, axis=-1)
+    directions = texel_directions(LatLongMap(truth))
+    assert moved[index] and 1 < moved.sum() < moved.size // 4
+    assert np.all(directions[moved] @ directions[index] > math.cos(math.radians(45)))
+    # power ∝ radiance × solid angle; a lat-long texel's solid angle ∝ sin θ of its row
+    rows = truth.shape[0]
+    weight = np.sin((np.arange(rows) + 0.5) * math.pi / rows)[:, None, None]
+    power = ((start - level) * weight)[moved].sum()
+    true_power = ((truth - SKY) * weight)[index].sum()
+    assert abs(power / true_power - 1) < 0.3, power / true_power
+
+
+def test05_init_sun_is_refused_where_it_means_nothing():
+    scene = sphere_scene("diffuse", lit_by="environment")
+    images = targets_of(scene, np.full((8, 16, 3), 0.7, np.float32), spp=4)
+    with pytest.raises(ValueError, match="mirror or rough_mirror objects"):
+        fit(scene, images, iterations=1, init="sun")
+    bumped = scene_from_dict({"camera": CAMERA, "objects": [{
+        "shape": "sphere", "material": "diffuse", "lit_by": "environment",
+        "bump": {"pattern": "dimples", "resolution": 8, "scale": 0.01}}]})
+    bumped.environment = LatLongMap(np.full((8, 16, 3), 0.7, np.float32))
+    with pytest.raises(ValueError, match="init 'sun' .* is for environment maps"):
+        fit(bumped, [np.asarray(render(bumped, spp=4))], params=["objects.0.bump"],
+            iterations=1, init="sun")
+
+
+def test06_command_line_init_sun(tmp_path, capsys):
+    """`diffenv fit --init sun` runs the sun's phase and the fit from it (exit 0): the fitted
+    map holds the seed sky's sun (its brightest texel > 100× its median; a flat start moved
+    by 2 iterations at lr 0.05 stays within e^0.1 of flat)."""
+    from pathlib import Path
+    from diffenv.cli import main
+    from diffenv.io import write_image
+    from diffenv.scene_toml import load_scene
+    path = Path(__file__).resolve().parent.parent / "scenes" / "glossy_sphere_a02.toml"
+    scene = load_scene(path)
+    scene.cameras[0].width = scene.cameras[0].height = 48
+    target = tmp_path / "t.exr"
+    write_image(target, np.asarray(render(scene, spp=16)))
+    status = main(["fit", str(path), "--targets", str(target), "--width", "48", "--height",
+                   "48", "--iterations", "2", "--levels", "1", "--no-progress", "--init", "sun",
+                   "--smoothness", "tv:0.03", "-o", str(tmp_path / "sun")])
+    assert status == 0, capsys.readouterr().err
+    fitted = np.load(tmp_path / "sun" / "environment.npy")
+    assert fitted.max() > 100 * np.median(fitted), (fitted.max(), np.median(fitted))
