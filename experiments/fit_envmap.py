@@ -210,6 +210,7 @@ SKY_CONFIGS = {
     "from the true sun in a flat sky, defaults, one level": dict(init="true sun", levels=1),
     # The start a user has that does what the true sun does (diffenv.fit.sun): the sun's
     # direction from the targets, then the texels around it alone.
+    "init sun (defaults), one level": dict(init="sun", levels=1),
     "init sun, TV 0.03, one level": dict(init="sun", smoothness=("tv", 0.03), levels=1),
     "init sun, TV 0.03, one level, spp 4": dict(init="sun", smoothness=("tv", 0.03),
                                                 levels=1, spp=4),

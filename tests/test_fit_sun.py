@@ -157,3 +157,23 @@ def test06_command_line_init_sun(tmp_path, capsys):
     assert status == 0, capsys.readouterr().err
     fitted = np.load(tmp_path / "sun" / "environment.npy")
     assert fitted.max() > 100 * np.median(fitted), (fitted.max(), np.median(fitted))
+
+
+def test07_auto_smoothness_after_a_sun_start_ignores_the_highlight(tmp_path):
+    """With init "sun", "auto" TV (wide lobes) weighs WIDE_LOBE_TV × the L2 data term of a
+    black render of the targets clipped to their median pixel (recorded in the fit's
+    fingerprint), not of the targets, whose mean square is the highlight's (> 10× more
+    here)."""
+    import json
+    from diffenv.fit.auto import WIDE_LOBE_TV
+    scene = sphere_scene("rough_mirror", alpha=0.2)
+    truth, _ = sunny_sky()
+    images = targets_of(scene, truth)
+    fit(scene, images, iterations=1, init="sun", levels=1, output_dir=tmp_path / "sun",
+        comparison=False)
+    record = json.loads((tmp_path / "sun" / "metadata.json").read_text())["diffenv_fit"]
+    image = images[0].reshape(-1, 3)
+    clipped = np.minimum(image, np.median(image, axis=0))
+    expected = WIDE_LOBE_TV * float(np.mean(np.square(clipped)))
+    assert record["smoothness"][0] == ["tv", pytest.approx(expected, rel=1e-4)]
+    assert np.mean(np.square(image)) > 10 * np.mean(np.square(clipped))

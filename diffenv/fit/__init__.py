@@ -67,7 +67,7 @@ from .pyramid import LevelPlan, resample
 from .schedule import DEFAULT_SCHEDULE, SCHEDULES, schedule_factor
 from .settings import Optimisation, Reporting
 from .stage import Stage, build_stage, full_resolution, rendered_value
-from .sun import sun_start
+from .sun import clipped_views, sun_start
 from .targets import Target, View, build_views, views_of_iteration
 
 __all__ = ["fit", "Target", "FitResult", "Progress", "resolve_parameter", "texel_coverage",
@@ -182,8 +182,8 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
             :func:`~.photometric.photometric_heights`).
             "sun" (environments behind mirrors and rough conductors: the sun's direction
             from the targets, then a short fit of the texels around it alone;
-            :func:`~.sun.sun_start`; pair it with an absolute smoothness such as
-            ``("tv", 0.03)``: "auto"'s weight follows the sun's highlight and holds the sky).
+            :func:`~.sun.sun_start`; "auto" smoothness is then relative to the targets
+            clipped to their median pixel, not to the sun's highlight).
         parameterization (str | dict): "auto", "log" or "linear" (:mod:`diffenv.fit.params`).
         smoothness: "auto" (:mod:`diffenv.fit.auto`: TV on the environment behind rough
             conductors of α ≥ 0.1, else none), None, ("tv" | "laplacian", weight), or a dict
@@ -246,8 +246,10 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
     bounds = Bounds.checked(OWNER, radiance_range, height_bound)
     _checks.choice(OWNER, "smoothness_scale", smoothness_scale, SMOOTHNESS_SCALES)
     views = build_views(OWNER, scene, targets, optimisation.loss)
+    # with init "sun", "auto"'s weight is relative to the targets without the sun's highlight
+    sky_views = (lambda: clipped_views(views)) if _starts_at_sun(init) else (lambda: views)
     resolved = smoothness_for(smoothness, wide,
-                              lambda: black_data_term(optimisation.loss, views))
+                              lambda: black_data_term(optimisation.loss, sky_views()))
     fitted = build_parameters(OWNER, scene, params, lr, init, parameterization, resolved,
                               bounds, lambda name: _from_targets(scene, name, views,
                                                                  optimisation.spp),
@@ -264,6 +266,12 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
     finally:
         result = run.finish()
     return result
+
+
+def _starts_at_sun(init) -> bool:
+    """Whether ``init`` starts the environment with ``"sun"`` (:mod:`.sun`)."""
+    value = init.get("environment", init.get("default")) if isinstance(init, dict) else init
+    return isinstance(value, str) and value == "sun"
 
 
 def _black_scale(loss: str, views) -> float:

@@ -12,9 +12,10 @@ lets the data keep the edge. Measured on a sunless 6×128² sky from 12 Mitsuba 
 prior and no TV 16.9 dB over the seen texels after a best of 22.0; TV 0.03 and no prior
 28.0 dB, no fall; TV 0.01 / 0.1 without the prior 26.6 / 25.9 dB *(development)*; at
 α = 0.1 and 0.5 (300 iterations) TV without the prior 28.3 and 21.2 dB, the prior alone 22.0
-and 17.7 dB, falling 2.65 and 0.96 dB after its best. Under a sun the targets' mean square is the highlight's: the relative weight
-then keeps the halo a fit from a flat map grows without TV out of the sky, and holds the
-sky near where it starts (docs/conventions.md §11, README).
+and 17.7 dB, falling 2.65 and 0.96 dB after its best. Under a sun the targets' mean square
+is the highlight's: the relative weight then keeps the halo a fit from a flat map grows
+without TV out of the sky, and holds the sky near where it starts (docs/conventions.md §11,
+README); after ``init="sun"`` (:mod:`.sun`) it is the sky's scale instead (below).
 
 So ``"auto"`` resolves to
 
@@ -22,7 +23,9 @@ So ``"auto"`` resolves to
   only the environment is fitted: no coverage prior, and TV on the environment with the weight
   :data:`WIDE_LOBE_TV` times the data term of a black render (for L2 the targets' mean
   square: 0.2 × 0.16 ≈ 0.03 on that sky, and the same balance of data and prior for a sky
-  k times as bright, :func:`diffenv.fit.params.scaled_smoothness`);
+  k times as bright, :func:`diffenv.fit.params.scaled_smoothness`); with ``init="sun"``
+  that black render is compared with the targets clipped to their median pixel
+  (:func:`diffenv.fit.sun.clipped_views`: the sky's scale, not the sun's highlight);
 * otherwise: the prior at :data:`~diffenv.fit.prior.DEFAULT_RATE` and no smoothness term
   (mirrors, diffuse objects, height maps: the measured defaults of the other studies).
 

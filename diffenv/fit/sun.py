@@ -24,9 +24,11 @@ sun is far too dark. So the start is built in three steps:
    :data:`SUN_LR` for :data:`SUN_ITERATIONS`): the sun's power and shape come in while no
    other texel can stand in for it.
 
-The caller's fit then starts from that map (its own settings: with a sun, an absolute TV
-such as ``("tv", 0.03)``; the ``"auto"`` weight is relative to the targets' mean square,
-which is the sun's highlight, and holds the sky still).
+The caller's fit then starts from that map with its own settings. ``"auto"`` smoothness
+(:mod:`.auto`) is relative to the data term of a black render, which under a sun is the
+highlight's and holds the sky still; with ``init="sun"`` it is taken against the targets
+clipped to their median pixel (:func:`clipped_views`: 0.2 × 0.13 = 0.026 on the sky study,
+the weight measured there).
 """
 
 from __future__ import annotations
@@ -36,14 +38,15 @@ import dataclasses
 import math
 
 import drjit as dr
+import mitsuba as mi
 import numpy as np
 
 from ..scene import Material
 from .coverage import backproject
 from .params import resolve_parameter
 
-__all__ = ["CAP_DEGREES", "CAP_TEXELS", "SUN_ITERATIONS", "SUN_LR", "PEAK_SHARE", "sun_direction",
-           "sun_cap", "sun_start"]
+__all__ = ["CAP_DEGREES", "CAP_TEXELS", "SUN_ITERATIONS", "SUN_LR", "PEAK_SHARE",
+           "sun_direction", "sun_cap", "clipped_views", "sun_start"]
 
 #: Radius of the cap of texels the sun's fit moves: the 2° seed sun, its rim and a few
 #: texels of a 128² face for the direction's error (0.3° measured) and the glow.
@@ -124,6 +127,20 @@ def _median_pixel(views, channels: int) -> np.ndarray:
             pixels = pixels[np.asarray(view.mask.numpy()).reshape(-1, channels)[:, 0] > 0]
         kept.append(pixels)
     return np.median(np.concatenate(kept), axis=0)
+
+
+def clipped_views(views) -> list:
+    """The ``views`` with every target pixel clipped to the targets' median pixel (channel by
+    channel; masks and weights kept): targets without the sun's highlight, whose black data
+    term is the scale of ``"auto"``'s TV weight under ``init="sun"`` (module docstring)."""
+    channels = 3
+    level = mi.Float(_median_pixel(views, channels).astype(np.float32))
+    clipped = []
+    for view in views:
+        entry = dr.arange(mi.UInt32, dr.width(view.target)) % channels
+        clipped.append(dataclasses.replace(view, target=dr.minimum(
+            view.target, dr.gather(mi.Float, level, entry))))
+    return clipped
 
 
 def sun_start(scene, name: str, targets, views, optimisation) -> np.ndarray:
