@@ -1,5 +1,6 @@
 """fit()'s ``fixed`` texels and ``init="sun"`` (diffenv/fit/sun.py)."""
 
+import json
 import math
 
 import numpy as np
@@ -164,7 +165,6 @@ def test07_auto_smoothness_after_a_sun_start_ignores_the_highlight(tmp_path):
     black render of the targets clipped to their median pixel (recorded in the fit's
     fingerprint), not of the targets, whose mean square is the highlight's (> 10× more
     here)."""
-    import json
     from diffenv.fit.auto import WIDE_LOBE_TV
     scene = sphere_scene("rough_mirror", alpha=0.2)
     truth, _ = sunny_sky()
@@ -177,3 +177,29 @@ def test07_auto_smoothness_after_a_sun_start_ignores_the_highlight(tmp_path):
     expected = WIDE_LOBE_TV * float(np.mean(np.square(clipped)))
     assert record["smoothness"][0] == ["tv", pytest.approx(expected, rel=1e-4)]
     assert np.mean(np.square(image)) > 10 * np.mean(np.square(clipped))
+
+
+def test08_a_fit_from_a_sun_start_resumes(tmp_path):
+    """A fit from init "sun" interrupted at iteration 3 resumes and ends where the
+    uninterrupted fit does (1e-3 relative: the start is recomputed on a resume, a fit of its
+    own whose multi-threaded float32 scatter-adds may differ by a few ulp per step; a start
+    or a fit that diverged is off by far more). The fingerprint records the start by its
+    name, not by a hash of those bits, so a resume is not refused over them."""
+    scene = sphere_scene("rough_mirror", alpha=0.2)
+    truth, _ = sunny_sky()
+    images = targets_of(scene, truth)
+    settings = dict(init="sun", levels=1, iterations=6, comparison=False, seed=4)
+    whole = fit(scene, images, **settings).params["environment"].numpy()
+    out = tmp_path / "fit"
+
+    def stop_at_three(progress):
+        if progress.iteration == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        fit(scene, images, output_dir=out, callback=stop_at_three, **settings)
+    resumed = fit(scene, images, output_dir=out, resume=True, **settings)
+    assert resumed.resumed_from == 3
+    record = json.loads((out / "metadata.json").read_text())["diffenv_fit"]
+    assert record["initial"] == ["sun"], record["initial"]
+    np.testing.assert_allclose(resumed.params["environment"].numpy(), whole, rtol=1e-3)

@@ -56,7 +56,9 @@ def fingerprint(params: list[Parameter], views: list[View], optimisation: Optimi
         "parameterization": [p.parameterization for p in params],
         "lr": [p.lr for p in params],
         "smoothness": [list(p.smoothness) if p.smoothness else None for p in params],
-        "initial": [hashlib.sha256(p.initial.tobytes()).hexdigest()[:16] for p in params],
+        # a start fitted by a fit of its own differs in the last bits on a resume: its name
+        "initial": [p.start_label or hashlib.sha256(p.initial.tobytes()).hexdigest()[:16]
+                    for p in params],
         "targets": [v.digest() for v in views], "cameras": [v.camera for v in views],
         "light_angles": [v.light_angle for v in views],
         "lights": [repr(v.lights) for v in views], "loss": o.loss, "spp": o.spp,

@@ -127,6 +127,9 @@ class Parameter:
     initial: np.ndarray            # θ at iteration 0 (float32, the tensor's shape)
     pairs: tuple | None = None     # (first, second) neighbour indices for the smoothness term
     fixed: np.ndarray | None = None  # texels held at their start (data shape, no channels)
+    #: what the fingerprint records of the start: None (its hash), or a name for a start
+    #: that is computed by a fit of its own and so is not bitwise reproducible ("sun")
+    start_label: str | None = None
 
     def value(self, theta: mi.TensorXf) -> mi.TensorXf:
         """The map tensor of the optimised variable θ."""
@@ -181,7 +184,7 @@ def _initial_value(owner: str, name: str, init, kind: str, current: mi.TensorXf,
     shape = tuple(current.shape)
     if isinstance(init, str) and init == "scene":
         array = np.asarray(current.numpy(), dtype=np.float32).reshape(shape)
-    elif isinstance(init, str) and init == "sun":
+    elif _is_sun(init):
         if kind != "environment" or from_sun is None:
             raise ValueError(f"{owner}: init 'sun' (the sun fitted first, in its own cap) is "
                              f"for environment maps; {name!r} is a {kind} map")
@@ -304,8 +307,12 @@ def build_parameters(owner: str, scene, names, lr, init, parameterization, smoot
         params.append(Parameter(n, obj, kind, modes[n], low, high, rates[n], smooth[n], shape,
                                 np.clip(theta, low, high).astype(np.float32),
                                 _neighbour_pairs(shape) if smooth[n] is not None else None,
-                                holds[n]))
+                                holds[n], "sun" if _is_sun(inits[n]) else None))
     return params
+
+
+def _is_sun(init) -> bool:
+    return isinstance(init, str) and init == "sun"
 
 
 def check_fixed(owner: str, name: str, mask, shape: tuple) -> np.ndarray | None:

@@ -154,9 +154,9 @@ def sun_start(scene, name: str, targets, views, optimisation) -> np.ndarray:
     start = np.broadcast_to(np.maximum(level, 1e-6), projected.shape).astype(np.float32)
     # a copy of the map: the sub-fit writes its result into the map it fits
     result = fit(scene.replace(parameters={name: env.data}), targets, params=[name],
-                 iterations=SUN_ITERATIONS, lr=SUN_LR, loss=optimisation.loss, spp=optimisation.spp,
-                 seed=optimisation.seed, views_per_iteration=optimisation.views_per_iteration,
-                 init={name: start}, smoothness=None, levels=1, coverage_prior=None,
+                 iterations=SUN_ITERATIONS, lr=SUN_LR, loss=optimisation.loss,
+                 spp=optimisation.spp, seed=optimisation.seed,
+                 views_per_iteration=optimisation.views_per_iteration, init={name: start}, smoothness=None, levels=1, coverage_prior=None,
                  fixed={name: ~sun_cap(env, direction)}, jitter=optimisation.jitter,
                  decorrelate=optimisation.decorrelate, checkpoint_interval=None,
                  comparison=False)
