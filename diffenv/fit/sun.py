@@ -156,7 +156,8 @@ def sun_start(scene, name: str, targets, views, optimisation) -> np.ndarray:
     result = fit(scene.replace(parameters={name: env.data}), targets, params=[name],
                  iterations=SUN_ITERATIONS, lr=SUN_LR, loss=optimisation.loss,
                  spp=optimisation.spp, seed=optimisation.seed,
-                 views_per_iteration=optimisation.views_per_iteration, init={name: start}, smoothness=None, levels=1, coverage_prior=None,
+                 views_per_iteration=optimisation.views_per_iteration, init={name: start},
+                 smoothness=None, levels=1, coverage_prior=None,
                  fixed={name: ~sun_cap(env, direction)}, jitter=optimisation.jitter,
                  decorrelate=optimisation.decorrelate, checkpoint_interval=None,
                  comparison=False)
