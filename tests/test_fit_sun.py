@@ -25,17 +25,10 @@ def sphere_scene(material: str, **extra) -> "diffenv.Scene":
                             "objects": [{"shape": "sphere", "material": material, **extra}]})
 
 
-def texel_directions(env) -> np.ndarray:
-    import drjit as dr
-    shape = tuple(env.data.shape)
-    d = type(env)._texel_directions(shape, 0.5, 0.5)
-    return np.asarray(dr.ravel(d).numpy(), np.float64).reshape(shape[:-1] + (3,))
-
-
 def sunny_sky(rows: int = 16):
     """A flat lat-long sky with one bright texel, the one nearest :data:`SUN`; its index."""
     sky = np.full((rows, 2 * rows, 3), SKY, np.float32)
-    index = np.unravel_index(np.argmax(texel_directions(LatLongMap(sky)) @ SUN), sky.shape[:2])
+    index = np.unravel_index(np.argmax(LatLongMap(sky).texel_directions() @ SUN), sky.shape[:2])
     sky[index] = SUN_RADIANCE
     return sky, index
 
@@ -90,7 +83,7 @@ def test03_sun_direction_from_a_glossy_highlight():
     images = targets_of(scene, truth)
     direction, projected = sun_direction(scene, "environment", build_views(
         "test", scene, images, "l2"), spp=4)
-    texel = texel_directions(LatLongMap(truth))[index]
+    texel = LatLongMap(truth).texel_directions()[index]
     angle = math.degrees(math.acos(np.clip(direction @ texel, -1, 1)))
     assert angle < 180 / 16, angle
     assert projected.shape == truth.shape
@@ -114,7 +107,7 @@ def test04_init_sun_starts_from_the_sun_in_its_cap():
     level = np.median(images[0].reshape(-1, 3), axis=0)
     np.testing.assert_allclose(level, SKY, rtol=0.2)
     moved = np.any(np.abs(start - level) > 1e-6 * level, axis=-1)
-    directions = texel_directions(LatLongMap(truth))
+    directions = LatLongMap(truth).texel_directions()
     assert moved[index] and 1 < moved.sum() < moved.size // 4
     assert np.all(directions[moved] @ directions[index] > math.cos(math.radians(45)))
     # power ∝ radiance × solid angle; a lat-long texel's solid angle ∝ sin θ of its row

@@ -192,3 +192,24 @@ def test08_invalid_directions(cls, shape, seed):
     cube maps check this with their polar and degenerate cases (their own test files)."""
     img = np.random.default_rng(seed).random(shape).astype(np.float32)
     assert_invalid_directions_black(cls, img)
+
+
+@pytest.mark.parametrize("cls, shape", [(CubeMap, (6, 4, 4, 3)), (LatLongMap, (6, 12, 3)),
+                                        (CylinderMap, (6, 12, 3))])
+def test09_texel_directions_look_up_their_own_texel(cls, shape):
+    """``texel_directions()`` gives unit directions whose nearest lookup is the texel itself
+    (each texel holds its own index): a layout or axis mix-up would read another texel.
+    Left out: a lat-long map's first and last rows, whose centres all lie on a pole in
+    Mitsuba's envmap convention (any of them is that direction's texel), and sphere maps,
+    whose corners outside the disk clamp to one direction."""
+    count = int(np.prod(shape[:-1]))
+    data = np.repeat(np.arange(count, dtype=np.float32).reshape(shape[:-1] + (1,)), 3, -1)
+    env = cls(data, filter="nearest")
+    directions = env.texel_directions()
+    assert directions.shape == shape[:-1] + (3,)
+    np.testing.assert_allclose(np.linalg.norm(directions, axis=-1), 1, rtol=1e-6)
+    flat = directions.reshape(-1, 3)
+    found = env.lookup(mi.Vector3f(*(mi.Float(flat[:, k]) for k in range(3))))
+    off_pole = np.abs(flat[:, 1]) < 1 - 1e-6
+    assert off_pole.sum() >= count * 2 // 3
+    np.testing.assert_array_equal(np.asarray(found.x)[off_pole], np.arange(count)[off_pole])

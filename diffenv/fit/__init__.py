@@ -59,9 +59,8 @@ from .loss import (GRADIENT_LIMIT, LOSSES, black_data_term, data_loss, decorrela
 from .outputs import write_outputs
 from .photometric import photometric_heights
 from .params import (PARAMETERIZATIONS, SMOOTHNESS, SMOOTHNESS_SCALES, Bounds, Parameter,
-                     build_parameters, check_names, resolve_parameter, scaled_smoothness,
-                     scene_maps,
-                     smoothness_loss)
+                     build_parameters, check_names, is_sun, resolve_parameter,
+                     scaled_smoothness, scene_maps, smoothness_loss)
 from .prior import DEFAULT_RATE
 from .pyramid import LevelPlan, resample
 from .schedule import DEFAULT_SCHEDULE, SCHEDULES, schedule_factor
@@ -270,8 +269,8 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
 
 def _starts_at_sun(init) -> bool:
     """Whether ``init`` starts the environment with ``"sun"`` (:mod:`.sun`)."""
-    value = init.get("environment", init.get("default")) if isinstance(init, dict) else init
-    return isinstance(value, str) and value == "sun"
+    return is_sun(init.get("environment", init.get("default")) if isinstance(init, dict)
+                  else init)
 
 
 def _black_scale(loss: str, views) -> float:

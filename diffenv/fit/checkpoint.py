@@ -44,21 +44,24 @@ CHECKPOINT_NAME = "checkpoint.npz"
 CHECKPOINT_VERSION = 3
 
 
+def _digest(array: np.ndarray) -> str:
+    """A short hash of an array's bytes (the fingerprint's record of a large array)."""
+    return hashlib.sha256(array.tobytes()).hexdigest()[:16]
+
+
 def fingerprint(params: list[Parameter], views: list[View], optimisation: Optimisation,
                 bounds: Bounds, plan: LevelPlan) -> dict:
     """Every setting that changes the fit's numbers, as JSON-serialisable values."""
     o = optimisation
     held = {} if all(p.fixed is None for p in params) else {"fixed": [
-        None if p.fixed is None else hashlib.sha256(np.packbits(p.fixed).tobytes()).hexdigest()[:16]
-        for p in params]}
+        None if p.fixed is None else _digest(np.packbits(p.fixed)) for p in params]}
     return {**held,
         "params": [p.name for p in params], "shapes": [list(p.shape) for p in params],
         "parameterization": [p.parameterization for p in params],
         "lr": [p.lr for p in params],
         "smoothness": [list(p.smoothness) if p.smoothness else None for p in params],
         # a start fitted by a fit of its own differs in the last bits on a resume: its name
-        "initial": [p.start_label or hashlib.sha256(p.initial.tobytes()).hexdigest()[:16]
-                    for p in params],
+        "initial": [p.start_label or _digest(p.initial) for p in params],
         "targets": [v.digest() for v in views], "cameras": [v.camera for v in views],
         "light_angles": [v.light_angle for v in views],
         "lights": [repr(v.lights) for v in views], "loss": o.loss, "spp": o.spp,

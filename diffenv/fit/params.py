@@ -45,7 +45,7 @@ from ..shading.bump import HeightMap, NormalMap
 
 __all__ = ["SMOOTHNESS", "PARAMETERIZATIONS", "TV_EPSILON", "Bounds", "Parameter",
            "resolve_parameter", "scene_maps", "check_names", "build_parameters", "smoothness_loss",
-           "SMOOTHNESS_SCALES", "scaled_smoothness", "check_fixed",
+           "SMOOTHNESS_SCALES", "scaled_smoothness", "check_fixed", "is_sun",
            "grid_layout"]
 
 SMOOTHNESS = ("tv", "laplacian")
@@ -184,7 +184,7 @@ def _initial_value(owner: str, name: str, init, kind: str, current: mi.TensorXf,
     shape = tuple(current.shape)
     if isinstance(init, str) and init == "scene":
         array = np.asarray(current.numpy(), dtype=np.float32).reshape(shape)
-    elif _is_sun(init):
+    elif is_sun(init):
         if kind != "environment" or from_sun is None:
             raise ValueError(f"{owner}: init 'sun' (the sun fitted first, in its own cap) is "
                              f"for environment maps; {name!r} is a {kind} map")
@@ -307,11 +307,12 @@ def build_parameters(owner: str, scene, names, lr, init, parameterization, smoot
         params.append(Parameter(n, obj, kind, modes[n], low, high, rates[n], smooth[n], shape,
                                 np.clip(theta, low, high).astype(np.float32),
                                 _neighbour_pairs(shape) if smooth[n] is not None else None,
-                                holds[n], "sun" if _is_sun(inits[n]) else None))
+                                holds[n], "sun" if is_sun(inits[n]) else None))
     return params
 
 
-def _is_sun(init) -> bool:
+def is_sun(init) -> bool:
+    """Whether an ``init`` value asks for the sun start (:mod:`diffenv.fit.sun`)."""
     return isinstance(init, str) and init == "sun"
 
 

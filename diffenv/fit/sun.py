@@ -41,6 +41,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .. import tonemap
 from ..scene import Material
 from .coverage import backproject
 from .params import resolve_parameter
@@ -61,17 +62,10 @@ SUN_LR = 0.2
 #: Texels of the mirror back-projection above this share of its brightest texel locate
 #: the sun.
 PEAK_SHARE = 0.5
-#: Rec. 709 luminance weights (linear RGB).
-_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+#: Channels of a target pixel (targets are linear RGB, :class:`~diffenv.fit.targets.Target`).
+_CHANNELS = 3
 #: Materials a pixel's mirror direction means something for.
 _REFLECTORS = ("mirror", "rough_mirror")
-
-
-def _texel_directions(env) -> np.ndarray:
-    """Map-frame unit directions of every texel centre, ``[*spatial, 3]`` (float64)."""
-    shape = tuple(env.data.shape)
-    d = type(env)._texel_directions(shape, 0.5, 0.5)
-    return np.asarray(dr.ravel(d).numpy(), np.float64).reshape(shape[:-1] + (3,))
 
 
 def _mirrored(scene):
@@ -94,10 +88,9 @@ def sun_direction(scene, name: str, views, spp: int) -> tuple[np.ndarray, np.nda
     mirrored = _mirrored(scene)
     projected = backproject(mirrored, name, views, spp)
     env, _ = resolve_parameter(scene, name)
-    luminance = projected[..., :3] @ _LUMINANCE if projected.shape[-1] >= 3 else \
-        projected[..., 0]
+    luminance = tonemap.luminance(projected)
     peak = luminance >= PEAK_SHARE * luminance.max()
-    directions = _texel_directions(env)
+    directions = env.texel_directions()
     mean = (directions[peak] * luminance[peak][:, None]).sum(axis=0)
     norm = np.linalg.norm(mean)
     if not norm > 0:
@@ -110,21 +103,21 @@ def sun_cap(env, direction, degrees: float = CAP_DEGREES) -> np.ndarray:
     """Texels of ``env`` whose centre lies within ``degrees`` (and :data:`CAP_TEXELS` median
     spacings of neighbouring texel centres) of the map-frame unit ``direction`` (bool, the
     data shape without channels)."""
-    directions = _texel_directions(env)
+    directions = env.texel_directions()
     neighbours = np.sum(directions[..., 1:, :] * directions[..., :-1, :], axis=-1)
     spacing = float(np.median(np.arccos(np.clip(neighbours, -1, 1))))
     radius = max(math.radians(degrees), CAP_TEXELS * spacing)
     return directions @ np.asarray(direction, np.float64) > math.cos(radius)
 
 
-def _median_pixel(views, channels: int) -> np.ndarray:
+def _median_pixel(views) -> np.ndarray:
     """The median of the views' target pixels per channel, over the pixels their masks keep
     (module docstring step 2)."""
     kept = []
     for view in views:
-        pixels = np.asarray(view.target.numpy(), np.float64).reshape(-1, channels)
+        pixels = np.asarray(view.target.numpy(), np.float64).reshape(-1, _CHANNELS)
         if view.mask is not None:
-            pixels = pixels[np.asarray(view.mask.numpy()).reshape(-1, channels)[:, 0] > 0]
+            pixels = pixels[np.asarray(view.mask.numpy()).reshape(-1, _CHANNELS)[:, 0] > 0]
         kept.append(pixels)
     return np.median(np.concatenate(kept), axis=0)
 
@@ -133,11 +126,10 @@ def clipped_views(views) -> list:
     """The ``views`` with every target pixel clipped to the targets' median pixel (channel by
     channel; masks and weights kept): targets without the sun's highlight, whose black data
     term is the scale of ``"auto"``'s TV weight under ``init="sun"`` (module docstring)."""
-    channels = 3
-    level = mi.Float(_median_pixel(views, channels).astype(np.float32))
+    level = mi.Float(_median_pixel(views).astype(np.float32))
     clipped = []
     for view in views:
-        entry = dr.arange(mi.UInt32, dr.width(view.target)) % channels
+        entry = dr.arange(mi.UInt32, dr.width(view.target)) % _CHANNELS
         clipped.append(dataclasses.replace(view, target=dr.minimum(
             view.target, dr.gather(mi.Float, level, entry))))
     return clipped
@@ -150,7 +142,7 @@ def sun_start(scene, name: str, targets, views, optimisation) -> np.ndarray:
     from . import fit                      # the package's fit(): this module is its part
     direction, projected = sun_direction(scene, name, views, optimisation.spp)
     env, _ = resolve_parameter(scene, name)
-    level = _median_pixel(views, projected.shape[-1])
+    level = _median_pixel(views)
     start = np.broadcast_to(np.maximum(level, 1e-6), projected.shape).astype(np.float32)
     # a copy of the map: the sub-fit writes its result into the map it fits
     result = fit(scene.replace(parameters={name: env.data}), targets, params=[name],

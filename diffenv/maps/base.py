@@ -190,6 +190,13 @@ class EnvironmentMap:
     def _texel_directions(cls, shape: tuple, fx: float, fy: float) -> mi.Vector3f:
         raise NotImplementedError
 
+    def texel_directions(self) -> np.ndarray:
+        """The map-frame unit directions of the texel centres, on the host: float64,
+        ``[*spatial, 3]`` (the data's shape with its channel axis replaced by xyz)."""
+        shape = tuple(self.data.shape)
+        d = type(self)._texel_directions(shape, 0.5, 0.5)
+        return np.asarray(dr.ravel(d).numpy(), np.float64).reshape(shape[:-1] + (3,))
+
     # ---- conversions (box-filtered resampling, see diffenv.maps.convert) -------------
 
     def to_cube(self, resolution: int, filter: str | None = None):
