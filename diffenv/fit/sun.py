@@ -17,7 +17,7 @@ sun is far too dark. So the start is built in three steps:
 2. **The sky's level.** The median of the targets' pixels (channel by channel, where their
    masks keep them): the sun's highlight covers few of them (the sky study: 0.22, 0.35,
    0.71 against the true sky's median texel 0.17, 0.32, 0.76; the back-projection's median,
-   0.47, 0.54, 0.81, carries the highlight spread by the lobes).
+   0.47, 0.54, 0.81, carries the highlight spread by the lobes; development measurements).
 3. **The sun alone.** A short :func:`~diffenv.fit.fit` in which only the texels within
    :data:`CAP_DEGREES` (and :data:`CAP_TEXELS` texel spacings) of that direction move
    (``fixed`` holds the rest at the level; no smoothness, no prior, one level,
@@ -28,7 +28,7 @@ The caller's fit then starts from that map with its own settings. ``"auto"`` smo
 (:mod:`.auto`) is relative to the data term of a black render, which under a sun is the
 highlight's and holds the sky still; with ``init="sun"`` it is taken against the targets
 clipped to their median pixel (:func:`clipped_views`: 0.2 × 0.13 = 0.026 on the sky study,
-the weight measured there).
+a development measurement, next to the 0.03 measured there).
 """
 
 from __future__ import annotations
