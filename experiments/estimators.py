@@ -3,7 +3,7 @@
     python -m experiments.estimators [--size 128] [--reference-spp 32768] [--seeds 3]
         [--repeats 5] [--scenes ...] [--sun-radiances 0] [--without-seed-sky]
         [--no-startup | --startup-only]
-        [--threads N] [--clock wall|process] [--name STEM] [-o DIR]
+        [--threads N] [--clock wall|process] [--min-seconds 0.25] [--name STEM] [-o DIR]
 
 Scenes: the glossy seed spheres (GGX α = 0.05, 0.2, 0.5, 6×64² cube) and the sky-lit orange
 (bump-mapped diffuse, 256×512 lat-long), under the seed sky (sun 2·10⁴) and the same sky with
@@ -12,10 +12,11 @@ handed to Mitsuba as a 4096×2048 lat-long resample (``reference.envmap_height``
 that the resampling's blur stays below the reference's noise.
 
 * diffenv: :func:`diffenv.render` with ``estimator`` = "unbiased" and "prefiltered" (each
-  with the renderer's defaults: silhouette pixels' extra samples by material,
-  :mod:`diffenv.render.edges`, with the unbiased one) at 1, 4, 16, 64, 256 spp (unbiased also at 1024 and 4096: does its error keep falling to the
-  reference's noise?). Warm time: median of ``--repeats`` calls after two untimed ones (so
-  the render is frozen, :mod:`diffenv.render.frozen`), each ending with the image on the host.
+  with the renderer's defaults: silhouette and light-boundary pixels' extra samples by
+  material, :mod:`diffenv.render.edges`, with the unbiased one) at 1, 4, 16, 64, 256 spp
+  (unbiased also at 1024 and 4096: does its error keep falling to the reference's noise?). Warm time: median of ``--repeats`` calls, or of as many more as span
+  ``--min-seconds`` (at most 400), after two untimed ones (so the render is frozen,
+  :mod:`diffenv.render.frozen`), each ending with the image on the host.
   Error: relative MSE (compare.py's metric) against the reference, mean of ``--seeds`` seeds.
 * Mitsuba ``path`` (the scene's reference translation, ``max_depth`` = bounces + 1) with each
   of its samplers, at 1, 2, 4, …, 256 spp, timed the same way, through ``mi.render`` frozen
@@ -81,6 +82,12 @@ ENVMAP_HEIGHT = 2048
 #: (``--clock process``: with ``--threads 1`` it counts only the work of the render, not the
 #: time other programs on a shared machine take from it).
 CLOCK = {"clock": time.perf_counter}
+#: Calls of :func:`warm_time` beyond ``--repeats``: as many as span ``--min-seconds`` of
+#: calls (at most MAX_TIMED_CALLS), so that a load spike of the shared machine shorter than
+#: half that span cannot move a short render's median (five 1 ms calls span only 5 ms).
+#: Longer slow spells still reach a whole paired measurement (:func:`measure_mitsuba`).
+TIMING = {"min_seconds": 0.25}
+MAX_TIMED_CALLS = 400
 
 
 def add_clock_options(parser: argparse.ArgumentParser) -> None:
@@ -89,6 +96,8 @@ def add_clock_options(parser: argparse.ArgumentParser) -> None:
                         help="Dr.Jit worker threads for both renderers (default: all cores)")
     parser.add_argument("--clock", choices=("wall", "process"), default="wall",
                         help="what a time is: wall-clock, or this process's CPU time")
+    parser.add_argument("--min-seconds", type=float, default=TIMING["min_seconds"],
+                        help="each warm median spans at least this many seconds of calls")
 
 
 def apply_clock_options(args) -> str:
@@ -97,20 +106,25 @@ def apply_clock_options(args) -> str:
     if args.threads is not None:
         dr.set_thread_count(args.threads)
     CLOCK["clock"] = time.process_time if args.clock == "process" else time.perf_counter
+    TIMING["min_seconds"] = args.min_seconds
     return (f"{'CPU time of this process' if args.clock == 'process' else 'wall clock'}, "
             f"{args.threads or 'all'} Dr.Jit thread(s)")
 
 
 def warm_time(call, repeats: int) -> float:
-    """Median seconds of ``call(seed) -> image`` (to numpy) after two untimed calls."""
+    """Median seconds of ``call(seed) -> image`` (to numpy) after two untimed calls, over
+    ``repeats`` calls or as many more as span ``TIMING["min_seconds"]`` (:data:`TIMING`)."""
     clock = CLOCK["clock"]
     np.asarray(call(10_000))
     np.asarray(call(10_001))
-    times = []
-    for k in range(repeats):
+    times: list[float] = []
+    spent = 0.0
+    while (len(times) < repeats or spent < TIMING["min_seconds"]) and \
+            len(times) < max(repeats, MAX_TIMED_CALLS):
         start = clock()
-        np.asarray(call(20_000 + k))
+        np.asarray(call(20_000 + len(times)))
         times.append(clock() - start)
+        spent += times[-1]
     return statistics.median(times)
 
 
@@ -322,7 +336,8 @@ def markdown(cases: list, starts: list, args) -> str:
     lines = [] if not cases else [
              f"Image {args.size}², reference {args.reference_spp} spp (Mitsuba `independent`, "
              f"two halves; *ref. noise* its relMSE, contained in every error). Times: warm "
-             f"medians of {args.repeats} calls (image on the host), {args.clock_phrase} "
+             f"medians of {args.repeats} calls or as many more (≤ {MAX_TIMED_CALLS}) as span "
+             f"{args.min_seconds:g} s (image on the host), {args.clock_phrase} "
              f"for both renderers. Errors: mean relMSE of "
              f"{args.seeds} seeds (1 at ≥ 256 spp). Speed-up: Mitsuba's time to diffenv's "
              f"error / diffenv's time, against the best of Mitsuba's samplers "

@@ -1,5 +1,6 @@
-"""Silhouette pixels sampled more (diffenv.render.edges): which pixels, unbiasedness, the
-variance they remove, passes and host assembly, gradients, defaults and errors."""
+"""Silhouette and light-boundary pixels sampled more (diffenv.render.edges): which pixels,
+unbiasedness, the variance they remove, passes and host assembly, gradients, defaults and
+errors."""
 
 import math
 
@@ -12,10 +13,13 @@ from diffenv import procedural
 from diffenv.maps import LatLongMap
 from diffenv.render import edges as edge_module
 from diffenv.render import render
-from diffenv.render.edges import (EDGE_SAMPLES, edge_samples_for, material_edge_samples,
-                                  silhouette_pixels)
+from diffenv.render.edges import (EDGE_SAMPLES, LIGHT_CAP_DEGREES, edge_samples_for,
+                                  light_boundary_direction, material_edge_samples,
+                                  sampled_pixels, silhouette_pixels)
 from diffenv.render.intersect import uses_closed_form
+from diffenv.render.sampled import prepare_sampled_lighting
 from diffenv.scene import Camera, Light, Material, Scene, SceneObject
+from diffenv.shading.bump import HeightMap
 from diffenv.testing import texel_gradients
 from diffenv.testing.montecarlo import block_agreement, diffenv_runs
 
@@ -31,6 +35,24 @@ def sky():
     return procedural.bake(LatLongMap, (32, 64, 3),
                            procedural.Sky(sun_direction=(0.4, 0.6, 0.7),
                                           sun_angular_radius=6.0))
+
+
+SUN = (0.4, 0.6, 0.7)
+
+
+@pytest.fixture(scope="module")
+def small_sun():
+    """A 3° sun that a 64-row map resolves: its bright set's cap (8.3°) is within
+    LIGHT_CAP_DEGREES, the fixture ``sky``'s (16°) is not."""
+    return procedural.bake(LatLongMap, (64, 128, 3),
+                           procedural.Sky(sun_direction=SUN, sun_angular_radius=3.0))
+
+
+def _dimples():
+    """Dimples a few pixels wide on a 32² film of the unit sphere, steep enough to turn
+    facets toward and away from a sun near the terminator."""
+    return HeightMap(procedural.dimples(64, count=60, radius=0.08, seed=3).astype(np.float32),
+                     scale=0.02)
 
 
 def _scene(env, material=DIFFUSE, size=16, objects=None):
@@ -97,18 +119,86 @@ def test_extra_samples_keep_the_expectation_and_cut_the_rim_noise(sky):
     samples; 2× leaves room for 48 runs' scatter over ~40 pixels)."""
     scene = _scene(sky)
     rim = silhouette_pixels(scene, scene.camera(0), True)
+    _check_extra_samples(scene, 4, rim, rim)
+
+
+def _check_extra_samples(scene, spp: int, found: np.ndarray, watched: np.ndarray) -> None:
+    """48 renders with 4 extra sets of samples in ``found`` against 48 without (independent
+    seeds): per-pixel Welch tests agree (Šidák at ALPHA); the ``watched`` pixels' variance
+    over the runs falls at least 2×; the other pixels are the same samples, so one seed
+    gives them bitwise the same values, and the watched ones differ."""
     runs = 48
-    plain = diffenv_runs(lambda s: render(scene, spp=4, seed=s, edges=0), runs)
-    more = diffenv_runs(lambda s: render(scene, spp=4, seed=s + 5000, edges=4), runs)
+    plain = diffenv_runs(lambda s: render(scene, spp=spp, seed=s, edges=0), runs)
+    more = diffenv_runs(lambda s: render(scene, spp=spp, seed=s + 5000, edges=4), runs)
     agreement = block_agreement(plain.astype(np.float64), more.astype(np.float64), block=1)
     p = t_two_sided_p(agreement.max_t, agreement.min_dof)
     assert p > 1 - (1 - ALPHA) ** (1 / agreement.tests), p
-    variance = [r.reshape(runs, -1, 3)[:, rim].var(axis=0).mean() for r in (plain, more)]
+    variance = [r.reshape(runs, -1, 3)[:, watched].var(axis=0).mean() for r in (plain, more)]
     assert variance[1] < 0.5 * variance[0], variance
-    inside = np.setdiff1d(np.arange(256), rim)
-    # the other pixels are the same samples: bitwise the same image there for one seed
-    a, b = (np.asarray(render(scene, spp=4, seed=9, edges=e)).reshape(-1, 3) for e in (0, 4))
-    assert np.array_equal(a[inside], b[inside]) and not np.array_equal(a[rim], b[rim])
+    camera = scene.camera(0)
+    rest = np.setdiff1d(np.arange(int(camera.width) * int(camera.height)), found)
+    a, b = (np.asarray(render(scene, spp=spp, seed=9, edges=e)).reshape(-1, 3)
+            for e in (0, 4))
+    assert np.array_equal(a[rest], b[rest]) and not np.array_equal(a[watched], b[watched])
+
+
+def _geometric_cosines(size: int, sun) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel centre of a size² film of the unit sphere (``_scene``'s camera): whether it
+    sees the sphere, and the geometric normal's cosine to ``sun`` there (closed form)."""
+    half = math.tan(math.radians(FOV) / 2)
+    film = half * (2 * (np.arange(size) + 0.5) / size - 1)
+    x, y = np.meshgrid(film, -film)          # world +x to the right, +y up (rows top down)
+    d = np.stack([x, y, -np.ones_like(x)], axis=-1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    b = d[..., 2] * DISTANCE
+    disc = b * b - (DISTANCE ** 2 - 1)
+    t = -b - np.sqrt(np.maximum(disc, 0))
+    normal = np.array([0, 0, DISTANCE]) + t[..., None] * d
+    return disc > 0, normal @ (np.asarray(sun) / np.linalg.norm(sun))
+
+
+def test_light_boundary_pixels_follow_the_suns_terminator_on_bumps(small_sun, sky):
+    """A bump-mapped diffuse sphere under a 3° sun: the direction is the sun's (within its
+    cap), the pixels found hold every silhouette pixel and more, and those more lie near the
+    terminator (their mean |n·s| at the pixel centre below a third of the disc's: a rule
+    that picked pixels at random would give the disc's). Without a bump map, under a sun
+    whose cap is too wide, without a sun, or for a bump-mapped mirror: no direction."""
+    bumped = SceneObject("sphere", DIFFUSE, bump=_dimples())
+    scene = _scene(small_sun, size=32, objects=[bumped])
+    direction = light_boundary_direction(scene, prepare_sampled_lighting(scene))
+    sun = np.asarray(SUN) / np.linalg.norm(SUN)
+    assert direction is not None
+    assert math.degrees(math.acos(np.clip(np.dot(direction, sun), -1, 1))) < 3.0
+    found = sampled_pixels(scene, scene.camera(0), True, direction)
+    rim = silhouette_pixels(scene, scene.camera(0), True)
+    assert set(rim.tolist()) <= set(found.tolist())
+    more = np.setdiff1d(found, rim)
+    assert more.size >= 10, more.size
+    inside, cosine = _geometric_cosines(32, SUN)
+    disc = np.flatnonzero(inside.ravel())
+    assert np.isin(more, disc).all()
+    assert np.abs(cosine.ravel()[more]).mean() < np.abs(cosine.ravel()[disc]).mean() / 3
+    smooth = _scene(small_sun, size=32)
+    dull = procedural.bake(LatLongMap, (64, 128, 3),
+                           procedural.Sky(sun_direction=SUN, sun_radiance=0.0))
+    mirror = SceneObject("sphere", Material("mirror"), bump=_dimples())
+    for other in (smooth, _scene(sky, objects=[bumped]), _scene(dull, objects=[bumped]),
+                  _scene(small_sun, objects=[mirror])):
+        assert light_boundary_direction(other, prepare_sampled_lighting(other)) is None
+    assert LIGHT_CAP_DEGREES < 16.0                       # the fixture sky's cap
+
+
+def test_light_boundary_samples_keep_the_expectation_and_cut_their_noise(small_sun):
+    """The bumped sphere's light-boundary pixels (beyond the silhouette), as the rim's
+    (:func:`_check_extra_samples`): the expectation is kept, their variance falls ≥ 2×
+    (~5× from the sample count; 2× leaves room for 48 runs' scatter over ~40 pixels, some of
+    which vary little: a facet the sun grazes on either side)."""
+    scene = _scene(small_sun, size=32, objects=[SceneObject("sphere", DIFFUSE,
+                                                            bump=_dimples())])
+    direction = light_boundary_direction(scene, prepare_sampled_lighting(scene))
+    found = sampled_pixels(scene, scene.camera(0), True, direction)
+    more = np.setdiff1d(found, silhouette_pixels(scene, scene.camera(0), True))
+    _check_extra_samples(scene, 2, found, more)
 
 
 def test_passes_and_host_assembly_give_the_same_image(sky):
@@ -179,8 +269,8 @@ def test_the_pre_pass_runs_once_per_geometry(sky, monkeypatch):
     ones."""
     scene = _scene(sky, size=8)
     calls = []
-    original = edge_module.silhouette_pixels
-    monkeypatch.setattr(edge_module, "silhouette_pixels",
+    original = edge_module.sampled_pixels
+    monkeypatch.setattr(edge_module, "sampled_pixels",
                         lambda *a, **k: calls.append(1) or original(*a, **k))
     edge_module._CACHE.clear()
     render(scene, spp=1, seed=0)

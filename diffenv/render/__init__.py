@@ -3,8 +3,8 @@
 One wavefront of ``width · height · spp`` lanes (:mod:`.camera`): primary rays, visibility in
 closed form or with Mitsuba (:mod:`.intersect`), specular bounces (:mod:`.transport`),
 diffenv's shading (:mod:`.shade`, lights in :mod:`.lights`), then one block reduction over
-each pixel's ``spp`` consecutive lanes (a box filter); silhouette pixels may take more
-samples (:mod:`.edges`). A render of more lanes than ``max_lanes`` runs in passes
+each pixel's ``spp`` consecutive lanes (a box filter); silhouette and light-boundary pixels
+may take more samples (:mod:`.edges`). A render of more lanes than ``max_lanes`` runs in passes
 (:mod:`.passes`; any size and spp, the same image for the same seed). Gradients flow to
 whatever map tensors the caller grad-enabled (environment texels, height texels) and to
 nothing else.
@@ -18,7 +18,7 @@ from .. import _checks
 from ..scene import ESTIMATORS, Scene
 from ..shading.envlight import clear_lighting_cache
 from .camera import Lanes, camera_rays, primary_rays, sample_offsets
-from .edges import edge_samples_for, extra_samples
+from .edges import edge_samples_for, extra_samples, light_boundary_direction
 from .frozen import RECORDINGS, Described, fingerprint, frozen_render
 from .intersect import INTERSECTORS, analytic_shape, uses_closed_form
 from .lights import light_rotation
@@ -67,8 +67,9 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
         freeze (bool): replay recorded kernels for a plan rendered before (:mod:`.frozen`);
             False traces every call (inputs rebuilt every call gain nothing from a recording).
         edges (int | None): extra sets of spp samples in silhouette pixels (:mod:`.edges`:
-            pixels whose footprint spans two surfaces or a surface and the background, found
-            from the geometry before any sample is drawn, so still unbiased); None: by the
+            pixels whose footprint spans two surfaces or a surface and the background) and,
+            under a sun, light-boundary pixels (bump-mapped facets the sun lights and facets
+            it does not), found before any sample is drawn, so still unbiased; None: by the
             objects' materials and whether the environment has a bright set, with the
             unbiased estimator and ``jitter`` (``edges.material_edge_samples``), else 0.
 
@@ -108,11 +109,14 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
         lighting, shaders = prepare_sampled_lighting(scene), SAMPLED_SHADERS
     else:
         lighting, shaders = prepare_lighting(scene), SHADERS
-    # ---- silhouette pixels: more samples where the footprint spans two surfaces ---------
+    # ---- more samples where a footprint spans two surfaces, or lit and unlit facets -----
     bright = estimator == "unbiased" and lighting is not None and bool(lighting.lights)
     edge_samples = edge_samples_for(edges, estimator, jitter, scene, bright)
-    extra = (extra_samples((described, camera, closed_form), scene, view, closed_form,
-                           edge_samples) if edge_samples and scene.objects else None)
+    extra = None
+    if edge_samples and scene.objects:
+        light = light_boundary_direction(scene, lighting) if bright else None
+        extra = extra_samples((described, camera, closed_form), scene, view, closed_form,
+                              edge_samples, light)
     # ---- trace and shade each pass's lanes, box filter (.passes) ------------------------
     def body(seed) -> mi.TensorXf:
         def radiance(lanes: Lanes) -> mi.Color3f:

@@ -100,6 +100,10 @@ class BrightSampler:
         power (float): their share of the map's luminance × solid angle, in [0, 1].
         cutoff (float | None): the luminance above which a cell is bright (None without a
             bright set).
+        world_axis (np.ndarray | None): the unit world-frame axis (float64, ``[3]``) of a cone
+            that holds every bright cell whole, the cells' power-weighted mean direction (None
+            without a bright set).
+        cap_angle (float): that cone's half-angle in radians (π without a bright set).
     """
 
     #: Never modified after it is built: a frozen render describes it once
@@ -146,6 +150,7 @@ class BrightSampler:
         self.count = int(chosen.size)
         self.power = 0.0
         self.cutoff = None
+        self.world_axis, self.cap_angle = None, math.pi
         if self.count == 0:
             return
         self.cutoff = float(threshold * level)
@@ -231,6 +236,10 @@ class BrightSampler:
             axis = axis / norm
             spread = float(np.arccos(np.clip(points @ axis, -1, 1)).max())
             angle = spread + self.cells.max_radius()
+            # on the host and in the world frame too: render.edges finds the pixels whose
+            # footprint the bright set lights only in part
+            self.world_axis = axis if self._to_world is None else self._to_world @ axis
+            self.cap_angle = angle
         # opaque, not literals: a fit rebuilds the sampler every iteration with a slightly
         # different cap, and a literal would recompile every render kernel that reads it
         self._axis = dr.opaque(mi.Vector3f, [float(a) for a in
