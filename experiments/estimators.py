@@ -25,9 +25,13 @@ that the resampling's blur stays below the reference's noise.
 * Reference: Mitsuba ``independent`` at ``--reference-spp`` in two independent halves,
   whose difference gives its own noise (:mod:`diffenv.trust`), contained in every error.
 * Equal-error speed-up (:func:`diffenv.compare.equal_error_speedup`, log–log interpolation):
-  against each sampler's curve, the smallest over samplers ("best sampler"), frozen and plain;
-  diffenv's times are re-measured right after each Mitsuba curve and paired with it (the
-  shared machine's load drifts over a run); the table's time is their median.
+  against each sampler's curve, the smallest over samplers ("best sampler"), frozen and plain.
+  Right after each Mitsuba curve, each diffenv point is timed in turns with the one or two
+  Mitsuba points of that curve its speed-up reads (the cheapest point where it already has
+  the lower error, or the two whose errors straddle diffenv's), one call of each per round:
+  a slow spell of the shared machine then slows both sides of the ratio. A speed-up beyond
+  the curve (extrapolated) uses the curve's own times and diffenv's time measured alone
+  right after it. The table's time is the median of diffenv's times over the samplers.
   Slope: least squares of log relMSE on log spp over diffenv's 1–256 spp.
 * Start-up (``--no-startup`` skips it, ``--startup-only`` runs it alone): the first render
   (16 spp) in a fresh process with an empty kernel cache, preprocessing (sampler build or
@@ -85,7 +89,8 @@ CLOCK = {"clock": time.perf_counter}
 #: Calls of :func:`warm_time` beyond ``--repeats``: as many as span ``--min-seconds`` of
 #: calls (at most MAX_TIMED_CALLS), so that a load spike of the shared machine shorter than
 #: half that span cannot move a short render's median (five 1 ms calls span only 5 ms).
-#: Longer slow spells still reach a whole paired measurement (:func:`measure_mitsuba`).
+#: Longer slow spells reach a whole measurement: speed-ups take both renderers' times in
+#: turns (:func:`interleaved_times`).
 TIMING = {"min_seconds": 0.25}
 MAX_TIMED_CALLS = 400
 
@@ -114,18 +119,29 @@ def apply_clock_options(args) -> str:
 def warm_time(call, repeats: int) -> float:
     """Median seconds of ``call(seed) -> image`` (to numpy) after two untimed calls, over
     ``repeats`` calls or as many more as span ``TIMING["min_seconds"]`` (:data:`TIMING`)."""
+    return interleaved_times([call], repeats)[0]
+
+
+def interleaved_times(calls: list, repeats: int) -> list[float]:
+    """Median seconds of each ``call(seed) -> image`` (to numpy), the calls taken in turns
+    (one of each per round) after two untimed rounds, for ``repeats`` rounds or as many more
+    as give every call ``TIMING["min_seconds"]`` of timed calls (at most
+    :data:`MAX_TIMED_CALLS` rounds). Taken in turns, a slow spell of the shared machine
+    slows all of them alike, so their ratios keep."""
     clock = CLOCK["clock"]
-    np.asarray(call(10_000))
-    np.asarray(call(10_001))
-    times: list[float] = []
-    spent = 0.0
-    while (len(times) < repeats or spent < TIMING["min_seconds"]) and \
-            len(times) < max(repeats, MAX_TIMED_CALLS):
-        start = clock()
-        np.asarray(call(20_000 + len(times)))
-        times.append(clock() - start)
-        spent += times[-1]
-    return statistics.median(times)
+    for seed in (10_000, 10_001):
+        for call in calls:
+            np.asarray(call(seed))
+    times: list[list[float]] = [[] for _ in calls]
+    rounds = 0
+    while (rounds < repeats or min(sum(t) for t in times) < TIMING["min_seconds"]) and \
+            rounds < max(repeats, MAX_TIMED_CALLS):
+        for call, taken in zip(calls, times):
+            start = clock()
+            np.asarray(call(20_000 + rounds))
+            taken.append(clock() - start)
+        rounds += 1
+    return [statistics.median(t) for t in times]
 
 
 def relmse(call, truth: np.ndarray, seeds: int) -> float:
@@ -158,17 +174,18 @@ def diffenv_times(scene, args) -> dict:
             for e in ESTIMATORS for spp in DIFFENV_SPP}
 
 
-def mitsuba_curve(loaded, truth, spps, args, frozen: bool) -> list[dict]:
+def mitsuba_call(loaded, frozen: bool):
+    """``call(seed, spp) -> image`` of a loaded Mitsuba scene: ``mi.render`` frozen by
+    ``dr.freeze`` (one recording per spp, a literal of the trace; replays for the seeds) or
+    plain."""
     if frozen:
-        # one recording per spp (a literal of the trace); replays for the seeds
         function = dr.freeze(lambda sc, seed, spp: mi.render(sc, spp=spp, seed=seed),
                              warn_after=1000)
+        return lambda seed, spp: function(loaded, mi.UInt32(seed), spp)
+    return lambda seed, spp: mi.render(loaded, spp=spp, seed=seed)
 
-        def call(seed, spp):
-            return function(loaded, mi.UInt32(seed), spp)
-    else:
-        def call(seed, spp):
-            return mi.render(loaded, spp=spp, seed=seed)
+
+def mitsuba_curve(call, truth, spps, args) -> list[dict]:
     points = []
     for spp in spps:
         t = warm_time(lambda s: call(s, spp), args.repeats)
@@ -177,11 +194,48 @@ def mitsuba_curve(loaded, truth, spps, args, frozen: bool) -> list[dict]:
     return points
 
 
-def measure_mitsuba(scene, truth, args) -> dict:
-    """Every sampler's curves (frozen and plain) and, timed right after each curve on the
-    same machine state, diffenv's points: each speed-up is a ratio of times measured within
-    a minute of each other (the shared machine's load drifts over a run)."""
-    curves, paired = {}, {}
+def bracket(error: float, curve: list[dict]) -> list[dict] | None:
+    """The points of a Mitsuba curve (ascending spp) that an equal-error speed-up at
+    ``error`` reads: the cheapest point where it already reaches ``error`` (at most), the
+    first two consecutive points whose errors straddle it (interpolated), else None (beyond
+    the curve: extrapolated from its standalone times)."""
+    if error >= curve[0]["relmse"]:
+        return curve[:1]
+    for low, high in zip(curve, curve[1:]):
+        if low["relmse"] >= error >= high["relmse"]:
+            return [low, high]
+    return None
+
+
+def bracket_times(scene, call, curve: list[dict], ours: dict, args) -> dict:
+    """{"estimator spp": {"diffenv": s, "mitsuba": [[spp, s, relMSE], ...]}}: for every
+    diffenv point whose error :func:`bracket` places on ``curve``, diffenv's render and the
+    one or two Mitsuba renders the speed-up reads, timed in turns
+    (:func:`interleaved_times`)."""
+    timed = {}
+    for estimator, points in ours.items():
+        for point in points:
+            if point["spp"] not in DIFFENV_SPP:
+                continue
+            around = bracket(point["relmse"], curve)
+            if around is None:
+                continue
+            calls = [diffenv_call(scene, estimator, point["spp"])] + [
+                (lambda seed, spp=p["spp"]: call(seed, spp)) for p in around]
+            times = interleaved_times(calls, args.repeats)
+            timed[f"{estimator} {point['spp']}"] = {
+                "diffenv": times[0],
+                "mitsuba": [[p["spp"], t, p["relmse"]] for p, t in zip(around, times[1:])]}
+    return timed
+
+
+def measure_mitsuba(scene, truth, ours: dict, args) -> dict:
+    """Every sampler's curves (frozen and plain); after each, diffenv's points timed
+    alone (*paired*: within a minute of the curve) and in turns with the Mitsuba points
+    their speed-ups read (*interleaved*, :func:`bracket_times`): a speed-up is a ratio of
+    times taken together (the shared machine's load drifts over a run, and a slow spell of
+    a few seconds had halved a whole pairing's ratios)."""
+    curves, paired, interleaved = {}, {}, {}
     for sampler in SAMPLERS:
         (loaded,) = build_scenes(scene, scene.camera(0).sensor_dict(1, sampler=sampler))
         taken = []
@@ -191,31 +245,46 @@ def measure_mitsuba(scene, truth, args) -> dict:
         spps = tuple(sorted(set(taken)))
         for frozen in (True, False):
             key = f"{sampler}, {'frozen' if frozen else 'plain'}"
-            curves[key] = mitsuba_curve(loaded, truth, spps, args, frozen)
+            call = mitsuba_call(loaded, frozen)
+            curves[key] = mitsuba_curve(call, truth, spps, args)
             paired[key] = diffenv_times(scene, args)
+            interleaved[key] = bracket_times(scene, call, curves[key], ours, args)
             last = curves[key][-1]
             print(f"  mitsuba {key:>24}: {last['spp']} spp relMSE {last['relmse']:.3e} "
                   f"{last['time_s']:.4f} s", flush=True)
+            del call
         del loaded
     best = min(SAMPLERS, key=lambda s: curves[f"{s}, frozen"][-1]["time_s"]
                * curves[f"{s}, frozen"][-1]["relmse"])
     (loaded,) = build_scenes(scene, scene.camera(0).sensor_dict(1, sampler=best))
-    curves[f"{best}, frozen"] += mitsuba_curve(loaded, truth, EXTENDED_SPP, args, True)
+    curves[f"{best}, frozen"] += mitsuba_curve(mitsuba_call(loaded, True), truth,
+                                               EXTENDED_SPP, args)
     del loaded
-    return {"curves": curves, "best_at_256": best, "paired": paired}
+    return {"curves": curves, "best_at_256": best, "paired": paired,
+            "interleaved": interleaved}
 
 
 def speedups(estimator: str, point: dict, mitsuba: dict, kind: str) -> dict:
-    """Equal-error speed-up of a diffenv point against every sampler (``kind`` frozen/plain),
-    with diffenv's time measured right after that sampler's curve, and the smallest of them
-    (the best sampler for that error); ``time_s`` the median of diffenv's paired times."""
+    """Equal-error speed-up of a diffenv point against every sampler (``kind`` frozen/plain)
+    and the smallest of them (the best sampler for that error). Where the error lies on a
+    sampler's curve (at most / interpolated) the ratio is of the times taken in turns
+    (:func:`bracket_times`); beyond it (extrapolated), of the curve's standalone times and
+    diffenv's time measured right after the curve. ``time_s``: the median of diffenv's
+    times over the samplers."""
     each, times = {}, []
+    name = f"{estimator} {point['spp']}"
     for key, curve in mitsuba["curves"].items():
-        if key.endswith(kind):
-            t = mitsuba["paired"][key][f"{estimator} {point['spp']}"]
-            times.append(t)
-            each[key] = equal_error_speedup(point["relmse"], t,
-                                            [(p["time_s"], p["relmse"]) for p in curve])
+        if not key.endswith(kind):
+            continue
+        together = mitsuba.get("interleaved", {}).get(key, {}).get(name)
+        if together is not None:
+            t = together["diffenv"]
+            points = [(time_s, error) for _, time_s, error in together["mitsuba"]]
+        else:
+            t = mitsuba["paired"][key][name]
+            points = [(p["time_s"], p["relmse"]) for p in curve]
+        times.append(t)
+        each[key] = equal_error_speedup(point["relmse"], t, points)
     best = min(each, key=lambda k: each[k]["speedup"])
     return {"best": best, "time_s": statistics.median(times), **each[best]}
 
@@ -242,7 +311,7 @@ def run_case(name: str, label: str, sun, args) -> dict:
     print(f"[estimators] {label} / {name}: reference {time.perf_counter() - start:.0f} s, "
           f"its relMSE noise {noise['relmse']:.2e}", flush=True)
     ours = measure_diffenv(scene, truth, args)
-    theirs = measure_mitsuba(scene, truth, args)
+    theirs = measure_mitsuba(scene, truth, ours, args)
     table = {}
     for estimator, points in ours.items():
         table[estimator] = []
@@ -343,7 +412,9 @@ def markdown(cases: list, starts: list, args) -> str:
              f"error / diffenv's time, against the best of Mitsuba's samplers "
              f"({', '.join(SAMPLERS)}) for that error, with `mi.render` frozen (`dr.freeze`) "
              f"and plain; *how*: interpolated / extrapolated (beyond Mitsuba's 2048 spp) / "
-             f"at_most (Mitsuba's cheapest point is already better).", ""]
+             f"at_most (Mitsuba's cheapest point is already better); interpolated and "
+             f"at_most ratios are of diffenv's and Mitsuba's renders timed in turns, one "
+             f"call of each per round (module docstring).", ""]
     for case in cases:
         lines += [f"### {case['scene']}, {case['environment']} (ref. noise "
                   f"{case['reference_noise']:.2e})", "",
