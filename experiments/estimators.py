@@ -28,8 +28,10 @@ that the resampling's blur stays below the reference's noise.
   against each sampler's curve, the smallest over samplers ("best sampler"), frozen and plain.
   Right after each Mitsuba curve, each diffenv point is timed in turns with the one or two
   Mitsuba points of that curve its speed-up reads (the cheapest point where it already has
-  the lower error, or the two whose errors straddle diffenv's), one call of each per round:
-  a slow spell of the shared machine then slows both sides of the ratio. A speed-up beyond
+  the lower error, or the two whose errors straddle diffenv's): ``--repeats`` rounds, in
+  each a block of back-to-back calls of each render (≥ 0.05 s, after one untimed call),
+  the median of the block medians; a slow spell of the shared machine then slows both
+  sides of the ratio, and each side is timed warm. A speed-up beyond
   the curve (extrapolated) uses the curve's own times and diffenv's time measured alone
   right after it. The table's time is the median of diffenv's times over the samplers.
   Slope: least squares of log relMSE on log spp over diffenv's 1–256 spp.
@@ -90,9 +92,11 @@ CLOCK = {"clock": time.perf_counter}
 #: calls (at most MAX_TIMED_CALLS), so that a load spike of the shared machine shorter than
 #: half that span cannot move a short render's median (five 1 ms calls span only 5 ms).
 #: Longer slow spells reach a whole measurement: speed-ups take both renderers' times in
-#: turns (:func:`interleaved_times`).
+#: turns, by blocks (:func:`interleaved_times`).
 TIMING = {"min_seconds": 0.25}
 MAX_TIMED_CALLS = 400
+#: Seconds of back-to-back calls per block of :func:`interleaved_times`.
+BLOCK_SECONDS = 0.05
 
 
 def add_clock_options(parser: argparse.ArgumentParser) -> None:
@@ -119,29 +123,41 @@ def apply_clock_options(args) -> str:
 def warm_time(call, repeats: int) -> float:
     """Median seconds of ``call(seed) -> image`` (to numpy) after two untimed calls, over
     ``repeats`` calls or as many more as span ``TIMING["min_seconds"]`` (:data:`TIMING`)."""
-    return interleaved_times([call], repeats)[0]
+    clock = CLOCK["clock"]
+    np.asarray(call(10_000))
+    np.asarray(call(10_001))
+    times: list[float] = []
+    while (len(times) < repeats or sum(times) < TIMING["min_seconds"]) and \
+            len(times) < max(repeats, MAX_TIMED_CALLS):
+        start = clock()
+        np.asarray(call(20_000 + len(times)))
+        times.append(clock() - start)
+    return statistics.median(times)
 
 
 def interleaved_times(calls: list, repeats: int) -> list[float]:
     """Median seconds of each ``call(seed) -> image`` (to numpy), the calls taken in turns
-    (one of each per round) after two untimed rounds, for ``repeats`` rounds or as many more
-    as give every call ``TIMING["min_seconds"]`` of timed calls (at most
-    :data:`MAX_TIMED_CALLS` rounds). Taken in turns, a slow spell of the shared machine
-    slows all of them alike, so their ratios keep."""
+    by blocks: each round gives every call one untimed call (it warms the caches the other
+    renderer used) and then a block of timed calls back to back, as many as span
+    :data:`BLOCK_SECONDS` (at least one); ``repeats`` rounds, and the median of each call's
+    block medians. A slow spell of the shared machine then slows both renderers of a ratio,
+    and each is timed warm, as a user rendering with it repeatedly sees it (calls
+    alternating one by one had each find the other's data in the caches: diffenv's 1-spp
+    renders took 1.5–2× their warm time, *development*)."""
     clock = CLOCK["clock"]
-    for seed in (10_000, 10_001):
-        for call in calls:
-            np.asarray(call(seed))
-    times: list[list[float]] = [[] for _ in calls]
-    rounds = 0
-    while (rounds < repeats or min(sum(t) for t in times) < TIMING["min_seconds"]) and \
-            rounds < max(repeats, MAX_TIMED_CALLS):
-        for call, taken in zip(calls, times):
-            start = clock()
-            np.asarray(call(20_000 + rounds))
-            taken.append(clock() - start)
-        rounds += 1
-    return [statistics.median(t) for t in times]
+    blocks: list[list[float]] = [[] for _ in calls]
+    seed = 20_000
+    for _ in range(max(1, repeats)):
+        for call, medians in zip(calls, blocks):
+            np.asarray(call(10_000))
+            taken: list[float] = []
+            while not taken or (sum(taken) < BLOCK_SECONDS and len(taken) < MAX_TIMED_CALLS):
+                start = clock()
+                np.asarray(call(seed))
+                taken.append(clock() - start)
+                seed += 1
+            medians.append(statistics.median(taken))
+    return [statistics.median(m) for m in blocks]
 
 
 def relmse(call, truth: np.ndarray, seeds: int) -> float:
@@ -413,8 +429,8 @@ def markdown(cases: list, starts: list, args) -> str:
              f"({', '.join(SAMPLERS)}) for that error, with `mi.render` frozen (`dr.freeze`) "
              f"and plain; *how*: interpolated / extrapolated (beyond Mitsuba's 2048 spp) / "
              f"at_most (Mitsuba's cheapest point is already better); interpolated and "
-             f"at_most ratios are of diffenv's and Mitsuba's renders timed in turns, one "
-             f"call of each per round (module docstring).", ""]
+             f"at_most ratios are of diffenv's and Mitsuba's renders timed in turns, by "
+             f"blocks of back-to-back calls (module docstring).", ""]
     for case in cases:
         lines += [f"### {case['scene']}, {case['environment']} (ref. noise "
                   f"{case['reference_noise']:.2e})", "",
