@@ -14,8 +14,9 @@ that the resampling's blur stays below the reference's noise.
 * diffenv: :func:`diffenv.render` with ``estimator`` = "unbiased" and "prefiltered" (each
   with the renderer's defaults: silhouette and light-boundary pixels' extra samples by
   material, :mod:`diffenv.render.edges`, with the unbiased one) at 1, 4, 16, 64, 256 spp
-  (unbiased also at 1024 and 4096: does its error keep falling to the reference's noise?). Warm time: median of ``--repeats`` calls, or of as many more as span
-  ``--min-seconds`` (at most 400), after two untimed ones (so the render is frozen,
+  (unbiased also at 1024 and 4096: does its error keep falling to the reference's noise?).
+  Warm time: median of ``--repeats`` calls, or of as many more as span ``--min-seconds``
+  (at most 400), after two untimed ones (so the render is frozen,
   :mod:`diffenv.render.frozen`), each ending with the image on the host.
   Error: relative MSE (compare.py's metric) against the reference, mean of ``--seeds`` seeds.
 * Mitsuba ``path`` (the scene's reference translation, ``max_depth`` = bounces + 1) with each
