@@ -293,7 +293,7 @@ def speedups(estimator: str, point: dict, mitsuba: dict, kind: str) -> dict:
     for key, curve in mitsuba["curves"].items():
         if not key.endswith(kind):
             continue
-        together = mitsuba.get("interleaved", {}).get(key, {}).get(name)
+        together = mitsuba["interleaved"].get(key, {}).get(name)
         if together is not None:
             t = together["diffenv"]
             points = [(time_s, error) for _, time_s, error in together["mitsuba"]]

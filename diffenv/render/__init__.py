@@ -114,9 +114,8 @@ def render(scene: Scene, spp: int = 1, seed: int = 0, camera: int = 0,
     edge_samples = edge_samples_for(edges, estimator, jitter, scene, bright)
     extra = None
     if edge_samples and scene.objects:
-        light = light_boundary_direction(scene, lighting) if bright else None
         extra = extra_samples((described, camera, closed_form), scene, view, closed_form,
-                              edge_samples, light)
+                              edge_samples, light_boundary_direction(scene, lighting))
     # ---- trace and shade each pass's lanes, box filter (.passes) ------------------------
     def body(seed) -> mi.TensorXf:
         def radiance(lanes: Lanes) -> mi.Color3f:

@@ -15,7 +15,7 @@ included —
 * a *light-boundary pixel* (:func:`light_boundary_direction`: only with a bump-mapped object
   that integrates the light, under an environment whose bright set fills a small cap): its
   points on such objects disagree on whether the bright set's axis s lights them, by the
-  rules of the unbiased estimator's shading (``sampled._visibility``): s on the
+  rules of the unbiased estimator's shading (``sampled.bump_visibility``): s on the
   viewer-facing side of the bumped normal, on the same side of the bumped and the
   unperturbed normal, and above the geometric tangent plane of a closed convex object;
 
@@ -50,11 +50,12 @@ import numpy as np
 
 from .. import _checks
 from ..sampling.bright import BrightSampler
-from ..scene_parts import CLOSED_CONVEX_SHAPES, lit_by_environment
+from ..scene_parts import lit_by_environment
 from .camera import film_rays
 from .intersect import trace
 from .passes import ExtraSamples
-from .sampled import NARROW_ALPHA
+from .sampled import NARROW_ALPHA, bump_visibility
+from .shade import Surface
 
 __all__ = ["EDGE_SAMPLES", "LATTICE", "LIGHT_CAP_DEGREES", "silhouette_pixels",
            "sampled_pixels", "light_boundary_direction", "extra_samples", "edge_samples_for",
@@ -123,12 +124,13 @@ def _probe_states(scene, camera, closed_form: bool, lattice: int, first_row: int
     film_y = (mi.Float(row) + first_row * lattice) * (1.0 / (height * lattice))
     ray = film_rays(camera, width, height, film_x, film_y)
     hits = trace(scene, ray, closed_form)
+    lit = None
+    if light is not None and any(_has_light_boundary(o) for o in scene.objects):
+        lit = _lit(scene, ray, hits, mi.Vector3f(*(float(c) for c in light)))
     states = mi.UInt32(0)
-    direction = None if light is None else mi.Vector3f(*(float(c) for c in light))
     for index, (obj, mask) in enumerate(zip(scene.objects, hits.masks)):
         state = mi.UInt32(2 * (index + 1))
-        if direction is not None and _has_light_boundary(obj):
-            lit = _lit(obj, hits.si, ray.d, direction)
+        if lit is not None and _has_light_boundary(obj):
             state = dr.select(lit, state + 1, state)
         states = dr.select(mask, state, states)
     return np.asarray(states + dr.zeros(mi.UInt32, dr.width(point)))
@@ -141,15 +143,14 @@ def _has_light_boundary(obj) -> bool:
                                      or lit_by_environment(obj.material))
 
 
-def _lit(obj, si: mi.SurfaceInteraction3f, view: mi.Vector3f, light: mi.Vector3f) -> mi.Bool:
-    """Whether ``light`` reaches a bump-mapped object's probe points (module docstring)."""
-    bumped = obj.bump.normal(si)
-    unperturbed = mi.Vector3f(si.sh_frame.n)
-    facing = dr.select(dr.dot(view, bumped) < 0, bumped, -bumped)
-    lit = (dr.dot(facing, light) > 0) & (dr.dot(unperturbed, light) * dr.dot(bumped, light) > 0)
-    if obj.shape in CLOSED_CONVEX_SHAPES:
-        lit &= dr.dot(mi.Vector3f(si.n), light) > 0
-    return lit
+def _lit(scene, ray: mi.Ray3f, hits, light: mi.Vector3f) -> mi.Bool:
+    """Whether ``light`` reaches the probe points by the unbiased shading's own rules: the
+    viewer-facing bumped normal's side (:meth:`.shade.Surface.toward_viewer`) and
+    :func:`.sampled.bump_visibility` (module docstring)."""
+    surface = Surface.at(scene, None, ray, hits, None, None)      # the bumped normals
+    lit = dr.dot(surface.toward_viewer(), light) > 0
+    visible = bump_visibility(surface, surface.group(lambda material: True))
+    return lit if visible is None else lit & visible(light)
 
 
 def light_boundary_direction(scene, lighting) -> tuple | None:

@@ -20,7 +20,7 @@ With a parallax proxy (:mod:`diffenv.maps.proxy`) a lookup direction from the hi
 the map direction the bright set is sampled in, so only BSDF sampling is used (still
 unbiased). Every lookup goes through :meth:`.shade.Surface.environment` (scale, proxy).
 Bump-mapped objects keep only the directions Mitsuba's ``bumpmap`` and a closed convex
-surface let through (:func:`_visibility`, docs/conventions.md §7).
+surface let through (:func:`bump_visibility`, docs/conventions.md §7).
 
 The light techniques (the bright set's tables, the diffuse control variate) are built from
 the scene's environment, or, inside :func:`light_tables_from`, from another map of the same
@@ -53,7 +53,7 @@ from .shade import (Group, Surface, shade_diffuse_phong, shade_glass, shade_mirr
 
 __all__ = ["SampledLighting", "prepare_sampled_lighting", "light_tables_from", "splits_for",
            "shade_rough_mirror_unbiased", "shade_environment_diffuse_unbiased", "SHADERS",
-           "DEFAULT_SPLITS", "CONDUCTOR_SPLITS", "CONDUCTOR_LIGHT_SAMPLES"]
+           "DEFAULT_SPLITS", "CONDUCTOR_SPLITS", "CONDUCTOR_LIGHT_SAMPLES", "bump_visibility"]
 
 #: Shading samples per camera sample (splitting): None chooses per material
 #: (:func:`splits_for`).
@@ -156,7 +156,7 @@ def _pairs(surface: Surface, splits: int):
     return sequence.pair
 
 
-def _visibility(surface: Surface, group: Group):
+def bump_visibility(surface: Surface, group: Group):
     """``d -> mi.Bool``: the directions whose environment reaches a bump-mapped lane; None
     without bump maps (the shading normal's own cosine is then the whole rule).
 
@@ -210,7 +210,7 @@ def shade_rough_mirror_unbiased(surface: Surface, group: Group, reflected: mi.Co
     splits, light_samples = splits_for(surface.lighting, group, conductor=True)
     return specular_unbiased(_lookup(surface), surface.lighting.conductor_lights(), surface.n,
                              -surface.d, alpha, reflectance, _pairs(surface, splits),
-                             group.mask, splits, visible=_visibility(surface, group),
+                             group.mask, splits, visible=bump_visibility(surface, group),
                              loop=symbolic_code_allowed(), light_samples=light_samples)
 
 
@@ -224,7 +224,7 @@ def shade_environment_diffuse_unbiased(surface: Surface, group: Group) -> mi.Col
                    lambda n: surface.scaled(sky.integral(n)))
     return diffuse_unbiased(_lookup(surface), surface.lighting.lights, surface.toward_viewer(),
                             albedo, _pairs(surface, splits), group.mask, splits,
-                            visible=_visibility(surface, group), loop=symbolic_code_allowed(),
+                            visible=bump_visibility(surface, group), loop=symbolic_code_allowed(),
                             light_samples=light_samples, control=control)
 
 
