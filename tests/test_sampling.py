@@ -855,6 +855,36 @@ def test_fewer_light_samples_than_splits_stay_unbiased(big_sun, kind):
                          light_samples=3)
 
 
+def test_per_technique_light_samples_stay_unbiased(big_sun):
+    """One count per light technique (the bright set and the sky technique, unequal: each
+    technique's sum is divided by its own count, and the weights, counted by technique,
+    still sum to one; Veach §9.2.2): under the sun the mean equals
+    that of every technique sampled with each BSDF sample (5σ of both, 64 groups of pixels
+    each), a furnace gives its exact reflected radiance, and a count list of the wrong
+    length is refused naming the parameter."""
+    sunlit = procedural.bake(CubeMap, (6, 16, 16, 3), big_sun)
+    lights = (BrightSampler(sunlit), SkySampler(sunlit))
+    sun = mi.Vector3f(*[float(c) for c in np.asarray(SUN) / np.linalg.norm(SUN)])
+    # a lobe whose highlight holds the sun and whose tail reaches the sky's horizon
+    n = dr.normalize(sun + mi.Vector3f(0, 0, 1))
+    v = dr.normalize(2 * dr.dot(n, sun) * n - sun + mi.Vector3f(0.05, 0, 0))
+
+    def shade(env, light_samples):
+        return specular_unbiased(env, lights, n, v, 0.05, 1.0, _split_pairs(1 << 14, splits=4),
+                                 splits=4, light_samples=light_samples).y
+    reference, ref_error = _mean_and_error(np.array(shade(sunlit, None)))
+    for counts in ((2, 1), (1, 2), (1, 4)):
+        mean, error = _mean_and_error(np.array(shade(sunlit, counts)))
+        assert abs(mean - reference) < 5 * math.hypot(error, ref_error), (counts, mean,
+                                                                           reference)
+    constant = CubeMap(np.full((6, 4, 4, 3), 2.0, np.float32))
+    expected = 2.0 * directional_albedo(float(dr.dot(n, v)[0]), 0.05)
+    mean, error = _mean_and_error(np.array(shade(constant, (2, 1))))
+    assert abs(mean - expected) < 5 * error + 1e-5, (mean, expected, error)
+    with pytest.raises(ValueError, match="one count per light technique"):
+        shade(constant, (2, 1, 1))
+
+
 def _split_pairs(count, splits, per_pixel=256, seed=0):
     """:func:`_pairs` with ``splits`` points per sample (pair(p, split))."""
     lane = dr.arange(mi.UInt32, count)

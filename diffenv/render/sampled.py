@@ -53,7 +53,8 @@ from .shade import (Group, Surface, shade_diffuse_phong, shade_glass, shade_mirr
 
 __all__ = ["SampledLighting", "prepare_sampled_lighting", "light_tables_from", "splits_for",
            "shade_rough_mirror_unbiased", "shade_environment_diffuse_unbiased", "SHADERS",
-           "DEFAULT_SPLITS", "CONDUCTOR_SPLITS", "CONDUCTOR_LIGHT_SAMPLES", "bump_visibility"]
+           "DEFAULT_SPLITS", "CONDUCTOR_SPLITS", "CONDUCTOR_LIGHT_SAMPLES",
+           "CONDUCTOR_SKY_SAMPLES", "bump_visibility"]
 
 #: Shading samples per camera sample (splitting): None chooses per material
 #: (:func:`splits_for`).
@@ -62,11 +63,17 @@ DEFAULT_SPLITS = None
 #: the variance is, and splitting it is cheaper than more camera rays; wider lobes gain less.
 NARROW_ALPHA = 0.1
 CONDUCTOR_SPLITS = (4, 2)       # (α < NARROW_ALPHA, otherwise)
-#: Samples of each light technique (the bright set, the sky) per camera sample of a rough
-#: conductor (at most its splits). With the sky technique two of each pay on narrow lobes
-#: too (4 of each, tried with a full-resolution sky grid, cost 3.7× the time for 40 % less
-#: error); one of each cost more error than it saved time on the α 0.2 and α 0.5 spheres.
+#: Samples of the bright set per camera sample of a rough conductor (at most its splits),
+#: (α < NARROW_ALPHA, otherwise). Two pay on narrow lobes too (4, tried with a
+#: full-resolution sky grid and 4 sky samples, cost 3.7× the time for 40 % less error); one
+#: cost more error than it saved time on the α 0.2 and α 0.5 spheres.
 CONDUCTOR_LIGHT_SAMPLES = (2, 2)
+#: Samples of the sky technique per camera sample of a rough conductor, (α < NARROW_ALPHA,
+#: otherwise): a narrow lobe meets the sky's horizon in few of its pixels, and a second sky
+#: sample there cost 8–11 % of the α 0.05 sphere's time at 1–64 spp and took 1 % (1 spp) to
+#: 14 % (64 spp) off its error (development A/B, timed in turns); on the α 0.2 and 0.5
+#: spheres the sky is most of the error.
+CONDUCTOR_SKY_SAMPLES = (1, 2)
 #: A diffuse surface's error is mostly its pixel footprint (bump detail, silhouettes), which
 #: only more camera samples reduce.
 DIFFUSE_SPLITS = 1
@@ -89,19 +96,26 @@ class SampledLighting:
         return self.lights if self.sky is None else self.lights + (self.sky,)
 
 
-def splits_for(lighting: SampledLighting, group: Group, conductor: bool) -> tuple[int, int]:
+def splits_for(lighting: SampledLighting, group: Group, conductor: bool
+               ) -> tuple[int, int | tuple[int, ...]]:
     """(BSDF samples, light samples) per camera sample of a group of objects:
-    ``lighting.splits`` of each when set, else :data:`CONDUCTOR_SPLITS` and
-    :data:`CONDUCTOR_LIGHT_SAMPLES` by the group's narrowest lobe, or :data:`DIFFUSE_SPLITS`.
+    ``lighting.splits`` of each when set, else by the group's narrowest lobe
+    :data:`CONDUCTOR_SPLITS` and one count per conductor light technique
+    (:meth:`SampledLighting.conductor_lights`: :data:`CONDUCTOR_LIGHT_SAMPLES` for the bright
+    set, :data:`CONDUCTOR_SKY_SAMPLES` for the sky), or :data:`DIFFUSE_SPLITS`.
     Measured on the seed scenes at equal time (experiments/unbiased_proto.py)."""
     if lighting.splits is not None:
         return lighting.splits, lighting.splits
     if not conductor:
         return DIFFUSE_SPLITS, DIFFUSE_SPLITS
     narrow = 0 if min(float(o.material.alpha) for o in group.objects) < NARROW_ALPHA else 1
+    splits = CONDUCTOR_SPLITS[narrow]
     if not lighting.conductor_lights():      # BSDF sampling alone: one loop, no light count
-        return CONDUCTOR_SPLITS[narrow], CONDUCTOR_SPLITS[narrow]
-    return CONDUCTOR_SPLITS[narrow], CONDUCTOR_LIGHT_SAMPLES[narrow]
+        return splits, splits
+    counts = [CONDUCTOR_LIGHT_SAMPLES[narrow]] * len(lighting.lights)
+    if lighting.sky is not None:
+        counts.append(CONDUCTOR_SKY_SAMPLES[narrow])
+    return splits, tuple(min(n, splits) for n in counts)
 
 
 #: The map the light techniques are built from inside :func:`light_tables_from` (None: the

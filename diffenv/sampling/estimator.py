@@ -31,6 +31,7 @@ unbiased (f·cos vanishes at the horizon: moving n adds no boundary term).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Callable, Sequence
 
 import drjit as dr
@@ -177,8 +178,9 @@ def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: 
             a kernel that compiles in a fraction of the time) instead of unrolled; only for
             renders without gradients (a differentiated symbolic loop needs its state in
             the loop's arguments).
-        light_samples (int | None): samples of each light technique per lane, 1 … ``splits``
-            (None: ``splits``, one with each BSDF sample). Fewer pay where a narrow lobe
+        light_samples (int | Sequence[int] | None): samples of each light technique per
+            lane, 1 … ``splits`` (None: ``splits``, one with each BSDF sample; a sequence:
+            one count per technique, in ``lights``' order). Fewer pay where a narrow lobe
             meets the sun in few pixels; the weights count them (Veach's multi-sample
             model, §9.2.2: w_t ∝ (n_t p_t)^β, each technique's sum divided by its n_t).
         control: None, or ``(value, integral)``: a control variate L̃ (``value(d) ->
@@ -190,29 +192,33 @@ def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: 
     owner = "estimate()"
     heuristic = _checks.choice(owner, "heuristic", heuristic, HEURISTICS)
     splits = _checks.count(owner, "splits", splits)
-    light_samples = splits if light_samples is None else _checks.count(
-        owner, "light_samples", light_samples)
-    if light_samples > splits:
-        raise ValueError(f"{owner}: light_samples must be at most splits ({splits}), got "
-                         f"{light_samples} (a lane's sample points are splits per technique)")
     if len(lights) > len(LIGHT_PAIRS):
         raise ValueError(f"{owner}: at most {len(LIGHT_PAIRS)} light techniques, got "
                          f"{len(lights)}")
+    counts = _light_counts(owner, light_samples, splits, len(lights))
     if control is not None and not isinstance(bsdf, Lambert):
         raise TypeError(f"{owner}: a control variate needs the Lambert technique (its sample "
                         f"weights cover the directions the environment does not reach), got "
                         f"{type(bsdf).__name__}")
-    # BSDF densities in the weights, scaled by n_bsdf / n_light (the common 1/n_light drops)
-    bsdf_scale = splits / light_samples
+    # Veach's counted weights w_t ∝ (n_t p_t)^β: every density is scaled by its technique's
+    # count over the first light technique's (a common factor drops out of the weights), so
+    # with equal counts the light densities enter unscaled
+    reference = counts[0] if counts else splits
+    bsdf_scale = splits / reference
+    light_scales = [n / reference for n in counts]
     control_value, control_integral = (None, None) if control is None else control
 
-    def counted(pdf_bsdf: mi.Float) -> mi.Float:
-        return pdf_bsdf if light_samples == splits else pdf_bsdf * bsdf_scale
+    def counted(pdf: mi.Float, scale: float) -> mi.Float:
+        return pdf if scale == 1 else pdf * scale
+
+    def others_than(k: int | None, d: mi.Vector3f, active: mi.Bool) -> list:
+        return [counted(light.pdf(d, active), light_scales[j]) for j, light in enumerate(lights)
+                if j != k]
 
     def bsdf_sample(split) -> mi.Color3f:
         """BSDF sample ``split`` (an int, or the loop's mi.UInt32 counter), MIS-weighted."""
         d, weight, pdf, valid = bsdf.sample(*pairs(BSDF_PAIR, split))
-        w = mis_weight(counted(pdf), [light.pdf(d, valid) for light in lights], heuristic)
+        w = mis_weight(counted(pdf, bsdf_scale), others_than(None, d, valid), heuristic)
         use = valid & (w > 0)
         mis = dr.select(use, weight * w, 0)
         value = lookup(d, use) * mis
@@ -223,28 +229,53 @@ def estimate(lookup: Callable, bsdf, lights: Sequence, pairs: Callable, splits: 
             value -= control_value(d) * (mis + dr.select(hidden, weight, 0))
         return value
 
+    def technique_sample(k: int, split) -> mi.Color3f:
+        """Sample ``split`` of light technique ``k``, MIS-weighted."""
+        d, pdf = lights[k].sample(*pairs(LIGHT_PAIRS[k], split), bsdf.active)
+        fcos, pdf_bsdf = bsdf.evaluate(d)
+        others = [counted(pdf_bsdf, bsdf_scale)] + others_than(k, d, bsdf.active)
+        use = (pdf > 0) & (fcos > 0)
+        w = mis_weight(counted(pdf, light_scales[k]), others, heuristic) / \
+            dr.select(use, pdf, 1)
+        radiance = lookup(d, use)
+        if control is not None:            # the MIS integrand is L − L̃
+            radiance = radiance - control_value(d)
+        return radiance * dr.select(use, fcos * w, 0)
+
     def light_sample(split) -> mi.Color3f:
-        """Sample ``split`` of every light technique, MIS-weighted."""
+        """Sample ``split`` of every light technique (equal counts)."""
         total = mi.Color3f(0.0)
-        for k, light in enumerate(lights):
-            d, pdf = light.sample(*pairs(LIGHT_PAIRS[k], split), bsdf.active)
-            fcos, pdf_bsdf = bsdf.evaluate(d)
-            others = [counted(pdf_bsdf)] + [other.pdf(d, bsdf.active) for other in lights
-                                                if other is not light]
-            use = (pdf > 0) & (fcos > 0)
-            w = mis_weight(pdf, others, heuristic) / dr.select(use, pdf, 1)
-            radiance = lookup(d, use)
-            if control is not None:            # the MIS integrand is L − L̃
-                radiance = radiance - control_value(d)
-            total += radiance * dr.select(use, fcos * w, 0)
+        for k in range(len(lights)):
+            total += technique_sample(k, split)
         return total
 
-    if light_samples == splits:
+    if all(n == splits for n in counts):
         total = _average(lambda split: bsdf_sample(split) + light_sample(split), splits, loop)
+    elif len(set(counts)) == 1:
+        total = _average(bsdf_sample, splits, loop) + _average(light_sample, counts[0], loop)
     else:
-        total = (_average(bsdf_sample, splits, loop)
-                 + _average(light_sample, light_samples, loop))
+        total = _average(bsdf_sample, splits, loop)
+        for k, n in enumerate(counts):
+            total += _average(partial(technique_sample, k), n, loop)
     return total if control is None else total + control_integral
+
+
+def _light_counts(owner: str, light_samples, splits: int, techniques: int) -> list[int]:
+    """Samples per lane of each light technique: ``light_samples`` (None: ``splits``; an int:
+    the same for each; a sequence: one per technique), each 1 … ``splits``."""
+    if light_samples is None:
+        return [splits] * techniques
+    if isinstance(light_samples, (list, tuple)):
+        if len(light_samples) != techniques:
+            raise ValueError(f"{owner}: light_samples must give one count per light technique "
+                             f"({techniques}), got {len(light_samples)}: {light_samples!r}")
+        counts = [_checks.count(owner, "light_samples", n) for n in light_samples]
+    else:
+        counts = [_checks.count(owner, "light_samples", light_samples)]
+    if any(n > splits for n in counts):
+        raise ValueError(f"{owner}: light_samples must be at most splits ({splits}), got "
+                         f"{light_samples} (a lane's sample points are splits per technique)")
+    return counts if len(counts) == techniques else counts * techniques
 
 
 def _average(sample: Callable, count: int, loop: bool) -> mi.Color3f:
