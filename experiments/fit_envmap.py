@@ -161,6 +161,10 @@ SKY_CONFIGS = {
     "defaults, L1, TV 0.03": dict(loss="l1", smoothness=("tv", 0.03)),
     "defaults, L1": dict(loss="l1"),
     "defaults, L2, TV 0.03": dict(loss="l2", smoothness=("tv", 0.03)),
+    # Behind the mirror the defaults' prior alone lets the sky drift after its best at the
+    # finest level (the targets' noise): a light TV beside it holds it.
+    "defaults, L2, TV 0.01": dict(loss="l2", smoothness=("tv", 0.01)),
+    "defaults, L2, TV 0.003": dict(loss="l2", smoothness=("tv", 0.003)),
     # Through 15° lobes nearly every texel is finer than its pixels' footprints, so the
     # coverage prior diffuses the whole map (a glossy fit's horizon, blurred): TV alone keeps
     # the walk down and the edge sharp.
