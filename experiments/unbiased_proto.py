@@ -17,16 +17,19 @@ shading's uniform numbers, freezing); the sampling and estimator code is the lib
 * *bright set, random*: the default's techniques on independent random numbers;
 * *no sky technique*: rough conductors without the default's third technique (the sky
   without its sun on 16² cells per face, :func:`~diffenv.sampling.cache.sky_sampler`) and
-  with one bright-set sample per BSDF sample on narrow lobes: the former default;
+  with one bright-set sample per BSDF sample on narrow lobes: the first default;
 * *sky technique on texel cells*: the sky technique on the map's own texels instead;
 * *no splitting / splitting ×2 / ×4*: one, two or four shading samples (each a BSDF and a
   bright-set sample) per camera sample for every material (the default chooses per
   material: 4 for rough conductors with α < 0.1, 2 for wider lobes, 1 for diffuse);
-* *half the bright samples on narrow lobes*: 2 bright-set samples with the 4 BSDF samples of
-  a rough conductor with α < 0.1 (the estimator's ``light_samples``, counted MIS weights);
+* *one bright-set sample on narrow lobes*: 1 instead of the default's 2 with the 4 BSDF
+  samples of a rough conductor with α < 0.1 (the estimator's ``light_samples``, counted MIS
+  weights);
 * *bright cells k = 4*: the bright set's cells at 4 × 4 per texel instead of the default;
 * *map's own lookup* (instead of the bordered cube faces); *not frozen*; *plain masks*: every
-  lane runs every object's shading (no symbolic conditional, :mod:`diffenv.render.conditional`).
+  lane runs every object's shading (no symbolic conditional, :mod:`diffenv.render.conditional`);
+* *two sky samples on narrow lobes*: the sky technique sampled twice per camera sample on
+  α < 0.1, as on wider lobes (the previous default; the default samples it once there).
 
 Writes ``<name>.md`` (default ``unbiased_proto.md``) atomically.
 """
@@ -73,11 +76,12 @@ def _random_pairs(surface, splits):
 
 @contextlib.contextmanager
 def variant(lights=None, splits=None, random=False, own_lookup=False, unfrozen=False,
-            plain=False, narrow_light_samples=None, sky="default"):
+            plain=False, narrow_light_samples=None, sky="default", narrow_sky_samples=None):
     """Render with one ingredient changed (module docstring); restores everything after.
     ``sky``: the default's sky technique, None (none) or ``sky(env)`` (another sampler)."""
     original = (render_module.prepare_sampled_lighting, sampled._pairs,
-                render_module.frozen_render, sampled.CONDUCTOR_LIGHT_SAMPLES)
+                render_module.frozen_render, sampled.CONDUCTOR_LIGHT_SAMPLES,
+                sampled.CONDUCTOR_SKY_SAMPLES)
 
     own = {}
 
@@ -99,6 +103,8 @@ def variant(lights=None, splits=None, random=False, own_lookup=False, unfrozen=F
     if narrow_light_samples is not None:
         sampled.CONDUCTOR_LIGHT_SAMPLES = (narrow_light_samples,
                                            sampled.CONDUCTOR_LIGHT_SAMPLES[1])
+    if narrow_sky_samples is not None:
+        sampled.CONDUCTOR_SKY_SAMPLES = (narrow_sky_samples, sampled.CONDUCTOR_SKY_SAMPLES[1])
     if unfrozen:      # traced every call, with everything else as the default does it
         render_module.frozen_render = lambda body, state, seed, freeze=True: original[2](
             body, state, seed, freeze=False)
@@ -108,7 +114,8 @@ def variant(lights=None, splits=None, random=False, own_lookup=False, unfrozen=F
             yield
     finally:
         (render_module.prepare_sampled_lighting, sampled._pairs,
-         render_module.frozen_render, sampled.CONDUCTOR_LIGHT_SAMPLES) = original
+         render_module.frozen_render, sampled.CONDUCTOR_LIGHT_SAMPLES,
+         sampled.CONDUCTOR_SKY_SAMPLES) = original
         frozen.clear_frozen()
 
 
@@ -131,16 +138,17 @@ VARIANTS = (
     ("whole map, random", {"lights": _whole_map, "random": True}),
     ("whole map, Sobol", {"lights": _whole_map}),
     ("bright set, random", {"random": True}),
-    ("no sky technique (the former default)", {"sky": None, "narrow_light_samples": 4}),
+    ("no sky technique (the first default)", {"sky": None, "narrow_light_samples": 4}),
     ("sky technique on texel cells", {"sky": _texel_sky}),
     ("no splitting", {"splits": 1}),
     ("splitting ×2", {"splits": 2}),
     ("splitting ×4", {"splits": 4}),
-    ("half the bright samples on narrow lobes", {"narrow_light_samples": 2}),
+    ("one bright-set sample on narrow lobes", {"narrow_light_samples": 1}),
     ("bright cells k = 4", {"lights": _coarse_bright}),
     ("map's own lookup", {"own_lookup": True}),
     ("not frozen", {"unfrozen": True}),
     ("plain masks", {"plain": True}),
+    ("two sky samples on narrow lobes (the previous default)", {"narrow_sky_samples": 2}),
 )
 
 
