@@ -821,17 +821,23 @@ def test_furnace_diffuse_horizon_and_one_sidedness(np_rng, big_sun):
     assert np.allclose(w, [1 / 3, 0.5])
 
 
+def _sun_in_the_lobe(big_sun):
+    """(``big_sun`` baked into a 6×16² cube, a normal halfway between the sun and +z, the
+    view mirrored about it and offset a little): the sun's highlight lies in the lobe."""
+    sunlit = procedural.bake(CubeMap, (6, 16, 16, 3), big_sun)
+    sun = mi.Vector3f(*[float(c) for c in np.asarray(SUN) / np.linalg.norm(SUN)])
+    n = dr.normalize(sun + mi.Vector3f(0, 0, 1))
+    v = dr.normalize(2 * dr.dot(n, sun) * n - sun + mi.Vector3f(0.05, 0, 0))
+    return sunlit, n, v
+
+
 @pytest.mark.parametrize("kind", ["specular", "diffuse"])
 def test_fewer_light_samples_than_splits_stay_unbiased(big_sun, kind):
     """``light_samples`` < ``splits`` (the weights count each technique's samples): under the
     sun the mean equals that of one light sample per BSDF sample (5σ of both, 64 groups of
     pixels each), and a constant environment gives its exact reflected radiance."""
-    sunlit = procedural.bake(CubeMap, (6, 16, 16, 3), big_sun)
+    sunlit, n, v = _sun_in_the_lobe(big_sun)
     lights = (BrightSampler(sunlit),)
-    sun = mi.Vector3f(*[float(c) for c in np.asarray(SUN) / np.linalg.norm(SUN)])
-    # the normal halfway between the sun and +z, the view mirrored: the highlight is in the lobe
-    n = dr.normalize(sun + mi.Vector3f(0, 0, 1))
-    v = dr.normalize(2 * dr.dot(n, sun) * n - sun + mi.Vector3f(0.05, 0, 0))
 
     def shade(env, light_samples):
         pairs = _split_pairs(1 << 14, splits=4)
@@ -862,12 +868,9 @@ def test_per_technique_light_samples_stay_unbiased(big_sun):
     that of every technique sampled with each BSDF sample (5σ of both, 64 groups of pixels
     each), a furnace gives its exact reflected radiance, and a count list of the wrong
     length is refused naming the parameter."""
-    sunlit = procedural.bake(CubeMap, (6, 16, 16, 3), big_sun)
-    lights = (BrightSampler(sunlit), SkySampler(sunlit))
-    sun = mi.Vector3f(*[float(c) for c in np.asarray(SUN) / np.linalg.norm(SUN)])
     # a lobe whose highlight holds the sun and whose tail reaches the sky's horizon
-    n = dr.normalize(sun + mi.Vector3f(0, 0, 1))
-    v = dr.normalize(2 * dr.dot(n, sun) * n - sun + mi.Vector3f(0.05, 0, 0))
+    sunlit, n, v = _sun_in_the_lobe(big_sun)
+    lights = (BrightSampler(sunlit), SkySampler(sunlit))
 
     def shade(env, light_samples):
         return specular_unbiased(env, lights, n, v, 0.05, 1.0, _split_pairs(1 << 14, splits=4),

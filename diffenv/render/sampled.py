@@ -70,10 +70,10 @@ CONDUCTOR_SPLITS = (4, 2)       # (α < NARROW_ALPHA, otherwise)
 CONDUCTOR_LIGHT_SAMPLES = (2, 2)
 #: Samples of the sky technique per camera sample of a rough conductor, (α < NARROW_ALPHA,
 #: otherwise): a narrow lobe meets the sky's horizon in few of its pixels, and a second sky
-#: sample there cost 8–11 % of the α 0.05 sphere's time at 1–64 spp and took 1 % (1 spp) to
-#: 14 % (64 spp) off its error (development A/B, timed in turns; error × time 1.08 / 0.98 /
-#: 1.00 / 0.94 at 1 / 4 / 16 / 64 spp, experiments/results/unbiased_proto_narrow_sky.md);
-#: on the α 0.2 and 0.5 spheres the sky is most of the error.
+#: sample there took none of the α 0.05 sphere's error off at 1 spp and 5–14 % at 4–64 spp,
+#: for 3–10 % more time (error × time 1.08 / 0.98 / 1.00 / 0.94 at 1 / 4 / 16 / 64 spp,
+#: experiments/results/unbiased_proto_narrow_sky.md); on the α 0.2 and 0.5 spheres the sky
+#: is most of the error.
 CONDUCTOR_SKY_SAMPLES = (1, 2)
 #: A diffuse surface's error is mostly its pixel footprint (bump detail, silhouettes), which
 #: only more camera samples reduce.
