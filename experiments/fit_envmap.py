@@ -193,6 +193,7 @@ SKY_CONFIGS = {
     # The relative MSE weighs every pixel by 1/y²: the sun's highlight (y ~ 10²–10³) no
     # longer outweighs the sky's pixels, so far from the sun the sky is fitted.
     "defaults, relative loss, lr 0.2": dict(loss="relative", lr=0.2),
+    "defaults, relative loss": dict(loss="relative"),
     "defaults, relative loss, init targets": dict(loss="relative", init="targets"),
     "defaults, lr 0.2, TV 0.03": dict(lr=0.2, smoothness=("tv", 0.03)),
     "defaults, lr 0.2, TV 0.03, no coverage prior": dict(lr=0.2, smoothness=("tv", 0.03),
@@ -213,11 +214,20 @@ SKY_CONFIGS = {
         init="true sun", smoothness=("tv", 0.03), levels=1),
     "from the true sun in a flat sky, defaults, one level": dict(init="true sun", levels=1),
     # The start a user has that does what the true sun does (diffenv.fit.sun): the sun's
-    # direction from the targets, then the texels around it alone.
-    "init sun (defaults), one level": dict(init="sun", levels=1),
-    "init sun, TV 0.03, one level": dict(init="sun", smoothness=("tv", 0.03), levels=1),
-    "init sun, TV 0.03, one level, spp 4": dict(init="sun", smoothness=("tv", 0.03),
-                                                levels=1, spp=4),
+    # direction from the targets, then the texels around it alone. Its "auto" loss is the
+    # relative MSE (diffenv.fit.auto: the renders' noise is the highlight's).
+    "init sun (defaults)": dict(init="sun"),
+    "init sun, one level": dict(init="sun", levels=1),
+    # ... with L2, whose gradient carries the highlight's noise to every texel under it:
+    # coarse to fine the coarse levels render the start's sun as detail on top of their
+    # upsampled θ (diffenv.fit.stage), and the finest level walks off on that noise.
+    "init sun, L2": dict(init="sun", loss="l2"),
+    "init sun, L2, one level": dict(init="sun", loss="l2", levels=1),
+    "init sun, L2, lr 0.02": dict(init="sun", loss="l2", lr=0.02),
+    "init sun, L2, TV 0.03, one level": dict(init="sun", loss="l2", smoothness=("tv", 0.03),
+                                             levels=1),
+    "init sun, L2, TV 0.03, one level, spp 4": dict(init="sun", loss="l2",
+                                                    smoothness=("tv", 0.03), levels=1, spp=4),
 }
 
 #: Radiance above which a texel of the true sky belongs to the sun's disk and rim (the disk
@@ -555,9 +565,8 @@ def sky_study(args, out):
     curves, finals, lines = {}, {}, sky_header(args, seen, (sky_count, sun_count),
                                                score(np.full_like(truth, 0.5)), reference_time,
                                                glossy)
-    for name, config in SKY_CONFIGS.items():
-        if args.sky_configs and name not in args.sky_configs:
-            continue
+    for name in args.sky_configs or list(SKY_CONFIGS):     # in the order asked for
+        config = SKY_CONFIGS[name]
         rows, result, rss = sky_fit(scene, images, truth, score, config, args)
         curves[name] = rows
         lines.append(sky_row(name, rows, result, truth, rss))
@@ -974,8 +983,9 @@ def main(argv=None) -> int:
                              "(squared_bias)")
     parser.add_argument("--sky-profile", action="store_true",
                         help="time one iteration's parts (forward, backward, Adam)")
-    parser.add_argument("--sky-configs", nargs="+", default=None,
-                        help="run only these of SKY_CONFIGS (their names)")
+    parser.add_argument("--sky-configs", nargs="+", default=None, choices=list(SKY_CONFIGS),
+                        help="run only these of SKY_CONFIGS (their names), in this order "
+                             "(the first one's error map is drawn)")
     parser.add_argument("-o", "--output", default=str(RESULTS))
     args = parser.parse_args(argv)
     os.makedirs(args.output, exist_ok=True)

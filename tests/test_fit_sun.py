@@ -154,22 +154,55 @@ def test06_command_line_init_sun(tmp_path, capsys):
 
 
 def test07_auto_smoothness_after_a_sun_start_ignores_the_highlight(tmp_path):
-    """With init "sun", "auto" TV (wide lobes) weighs WIDE_LOBE_TV × the L2 data term of a
-    black render of the targets clipped to their median pixel (recorded in the fit's
-    fingerprint), not of the targets, whose mean square is the highlight's (> 10× more
-    here)."""
+    """With init "sun", "auto" TV (wide lobes) weighs WIDE_LOBE_TV × the data term of a black
+    render of the targets clipped to their median pixel (recorded in the fit's fingerprint),
+    not of the targets, whose mean square is the highlight's (> 10× more here): under the
+    "auto" loss (relative MSE there) and under an explicit L2."""
     from diffenv.fit.auto import WIDE_LOBE_TV
+    from diffenv.fit.loss import RELATIVE_EPSILON
     scene = sphere_scene("rough_mirror", alpha=0.2)
     truth, _ = sunny_sky()
     images = targets_of(scene, truth)
-    fit(scene, images, iterations=1, init="sun", levels=1, output_dir=tmp_path / "sun",
-        comparison=False)
-    record = json.loads((tmp_path / "sun" / "metadata.json").read_text())["diffenv_fit"]
     image = images[0].reshape(-1, 3)
     clipped = np.minimum(image, np.median(image, axis=0))
-    expected = WIDE_LOBE_TV * float(np.mean(np.square(clipped)))
-    assert record["smoothness"][0] == ["tv", pytest.approx(expected, rel=1e-4)]
+    black_terms = {"auto": np.mean(np.square(clipped) / (np.square(clipped) + RELATIVE_EPSILON)),
+                   "l2": np.mean(np.square(clipped))}
+    for loss, black in black_terms.items():
+        out = tmp_path / loss
+        fit(scene, images, iterations=1, init="sun", levels=1, loss=loss, output_dir=out,
+            comparison=False)
+        record = json.loads((out / "metadata.json").read_text())["diffenv_fit"]
+        expected = WIDE_LOBE_TV * float(black)
+        assert record["smoothness"][0] == ["tv", pytest.approx(expected, rel=1e-4)], loss
     assert np.mean(np.square(image)) > 10 * np.mean(np.square(clipped))
+
+
+def test09_auto_loss_is_relative_only_behind_wide_lobes_from_a_sun_start(tmp_path):
+    """loss="auto" (the default) resolves to the relative MSE behind a rough conductor of
+    α ≥ 0.1 fitted from init "sun", and to L2 from any other start, behind a mirror, or behind
+    a narrow lobe (the fit's fingerprint records the loss it used); an explicit loss is kept
+    and a bad one is refused naming the choices."""
+    truth, _ = sunny_sky()
+    cases = [("rough_mirror", dict(alpha=0.2), "sun", "relative"),
+             ("rough_mirror", dict(alpha=0.2), 0.5, "l2"),
+             ("rough_mirror", dict(alpha=0.05), "sun", "l2"),
+             ("mirror", {}, "sun", "l2")]
+    for index, (material, extra, init, expected) in enumerate(cases):
+        scene = sphere_scene(material, **extra)
+        images = targets_of(scene, truth, spp=16)
+        out = tmp_path / str(index)
+        fit(scene, images, iterations=1, init=init, levels=1, output_dir=out,
+            comparison=False)
+        record = json.loads((out / "metadata.json").read_text())["diffenv_fit"]
+        assert record["loss"] == expected, (material, extra, init, record["loss"])
+    scene = sphere_scene("rough_mirror", alpha=0.2)
+    scene.environment = LatLongMap(truth)
+    out = tmp_path / "explicit"
+    fit(scene, images, iterations=1, init="sun", levels=1, loss="l1", output_dir=out,
+        comparison=False)
+    assert json.loads((out / "metadata.json").read_text())["diffenv_fit"]["loss"] == "l1"
+    with pytest.raises(ValueError, match="loss.*'auto'.*'relative'"):
+        fit(scene, images, iterations=1, loss="huber")
 
 
 def test08_a_fit_from_a_sun_start_resumes(tmp_path):

@@ -49,7 +49,8 @@ import numpy as np
 from .. import _checks
 from .._signals import deferred_interrupt
 from ..render.sampled import light_tables_from
-from .auto import AUTO, coverage_prior_for, is_auto, smoothness_for, wide_lobes
+from .auto import (AUTO, coverage_prior_for, is_auto, loss_for, smoothness_for,
+                   wide_lobes)
 from .checkpoint import CHECKPOINT_NAME, fingerprint, load_checkpoint
 from .coverage import backproject, texel_coverage
 from .history import History
@@ -149,7 +150,7 @@ class FitResult:
 
 
 def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
-        loss: str = "l2", spp: int = 1, seed: int = 0, views_per_iteration: int | None = None,
+        loss: str = AUTO, spp: int = 1, seed: int = 0, views_per_iteration: int | None = None,
         init="scene", parameterization="auto", smoothness=AUTO,
         smoothness_scale: str = "absolute", schedule=DEFAULT_SCHEDULE,
         levels="auto", coverage_floor: float | None = DEFAULT_COVERAGE_FLOOR,
@@ -170,7 +171,10 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
         params (str | Sequence[str]): maps to fit ("environment", "objects.<i>.bump").
         iterations (int): total iterations (>= 1; with ``resume``, those done before count).
         lr (float | dict): Adam's learning rate (> 0), or one per parameter name.
-        loss (str): "l2", "l1", "relative" or "log" (:mod:`diffenv.fit.loss`).
+        loss (str): "auto", "l2", "l1", "relative" or "log" (:mod:`diffenv.fit.loss`);
+            "auto" (:mod:`diffenv.fit.auto`): "relative" behind rough conductors of α ≥ 0.1
+            from ``init="sun"`` (the renders' noise there is the sun highlight's, about
+            proportional to each pixel's value), else "l2".
         spp (int): samples per pixel of each render.
         seed (int): base seed of render samples and view subsets (>= 0).
         views_per_iteration (int | None): targets per iteration (a seeded subset); None = all.
@@ -236,6 +240,8 @@ def fit(scene, targets, params=("environment",), iterations: int = 200, lr=0.05,
     """
     started = time.perf_counter()      # the set-up (init "targets", coverage) is fit time
     wide = wide_lobes(scene, check_names(OWNER, scene, params))
+    _checks.choice(OWNER, "loss", loss, (AUTO,) + LOSSES)
+    loss = loss_for(loss, wide, _starts_at_sun(init))
     optimisation = Optimisation.checked(OWNER, iterations, loss, spp, seed, views_per_iteration,
                                         schedule, beta_1, beta_2, jitter, decorrelate,
                                         levels, coverage_floor,

@@ -17,6 +17,22 @@ is the highlight's: the relative weight then keeps the halo a fit from a flat ma
 without TV out of the sky, and holds the sky near where it starts (docs/conventions.md §11,
 README); after ``init="sun"`` (:mod:`.sun`) it is the sky's scale instead (below).
 
+The data term. Under a sun the renders' noise is the highlight's: at 1 spp a pixel's
+standard deviation is 5–12 % of its value whatever its brightness (the sky study's α = 0.2
+sphere, *development*), so the highlight's pixels carry ~70× the variance of the sky's, and
+through ρ'(x₁) = 2(x₁ − y) of the decorrelated L2 gradient (:mod:`.loss`) that noise reaches
+every texel within a lobe of the sun. Adam's step is ≈ lr whatever a gradient's size, so
+the texels that such noise dominates walk; at the finest level of a 6×128² cube they walk
+off faster than the data hold them (the sky study, ``experiments/fit_envmap.py --sky
+--sky-alpha 0.2``, from ``init="sun"`` with L2: the sky PSNR peaks at 25.4 dB at 32² and
+ends at 21.7 dB). Weighing each pixel by the inverse of its noise's variance is the
+least-squares estimator's efficient weighting (Aitken 1935); with a noise proportional to
+the value that is the relative MSE (Lehtinen et al. 2018): with it the same fit climbs
+through every level to 28.0 dB, the sunless fit's score, with no fall over the seen texels
+either. A start that put the sun in (``init="sun"``) is what makes that weighting safe:
+from a flat start the relative loss lets the texels around a far too dark sun make up its
+highlight (:mod:`.sun`; the sky study at lr 0.2: −31 dB).
+
 So ``"auto"`` resolves to
 
 * when every object of the scene is a ``rough_mirror`` with α ≥ :data:`WIDE_LOBE_ALPHA` and
@@ -27,9 +43,11 @@ So ``"auto"`` resolves to
   that black render is compared with the targets clipped to their median pixel
   (:func:`diffenv.fit.sun.clipped_views`: the sky's scale, not the sun's highlight);
 * otherwise: the prior at :data:`~diffenv.fit.prior.DEFAULT_RATE` and no smoothness term
-  (mirrors, diffuse objects, height maps: the measured defaults of the other studies).
+  (mirrors, diffuse objects, height maps: the measured defaults of the other studies);
+* ``loss``: ``"relative"`` under wide lobes from ``init="sun"``, else ``"l2"`` (every fit
+  measured before; behind a mirror the relative loss put the sun 3.9 % off, L2 0.1 %).
 
-An explicit ``smoothness`` or ``coverage_prior`` (None included) is kept as given.
+An explicit ``loss``, ``smoothness`` or ``coverage_prior`` (None included) is kept as given.
 """
 
 from __future__ import annotations
@@ -38,8 +56,8 @@ import numbers
 
 from .prior import DEFAULT_RATE
 
-__all__ = ["AUTO", "WIDE_LOBE_ALPHA", "WIDE_LOBE_TV", "is_auto", "wide_lobes",
-           "coverage_prior_for", "smoothness_for"]
+__all__ = ["AUTO", "WIDE_LOBE_ALPHA", "WIDE_LOBE_TV", "SUN_LOSS", "is_auto", "wide_lobes",
+           "loss_for", "coverage_prior_for", "smoothness_for"]
 
 #: The value of ``smoothness`` and ``coverage_prior`` that asks for this module's choice.
 AUTO = "auto"
@@ -47,6 +65,8 @@ AUTO = "auto"
 WIDE_LOBE_ALPHA = 0.1
 #: The environment's TV weight under wide lobes, relative to the data term of a black render.
 WIDE_LOBE_TV = 0.2
+#: The data term of ``"auto"`` under wide lobes from ``init="sun"`` (module docstring).
+SUN_LOSS = "relative"
 
 
 def is_auto(value) -> bool:
@@ -64,6 +84,15 @@ def wide_lobes(scene, names: list[str]) -> bool:
             and all(o.material.kind == "rough_mirror"
                     and isinstance(o.material.alpha, numbers.Real)
                     and o.material.alpha >= WIDE_LOBE_ALPHA for o in objects))
+
+
+def loss_for(value, wide: bool, sun: bool):
+    """``loss`` with ``"auto"`` resolved: :data:`SUN_LOSS` under wide lobes (``wide``) from
+    ``init="sun"`` (``sun``), else ``"l2"``; any other value unchanged (checked by
+    :class:`~.settings.Optimisation`)."""
+    if not is_auto(value):
+        return value
+    return SUN_LOSS if wide and sun else "l2"
 
 
 def coverage_prior_for(value, wide: bool):

@@ -2,7 +2,7 @@
 
 ``diffenv fit SCENE --targets a.exr [b.exr ...] [--cameras I ...] [--light-angles DEG ...]
 [--masks m.png ...] --param environment [--param objects.0.bump] --iterations N --lr X
-[--loss l2|l1|relative|log] [--spp N] [--seed S] [--views K]
+[--loss auto|l2|l1|relative|log] [--spp N] [--seed S] [--views K]
 [--init scene|constant|targets|sun|VALUE|FILE]
 [--parameterization auto|log|linear] [--smoothness auto|none|tv:1e-3]
 [--smoothness-scale absolute|targets] [--schedule warmup_cosine|
@@ -58,7 +58,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="parameter to fit: environment | objects.<i>.bump (repeatable)")
     parser.add_argument("--iterations", type=int, default=200, help="iterations in all")
     parser.add_argument("--lr", type=float, default=0.05, help="Adam's learning rate")
-    parser.add_argument("--loss", choices=LOSSES, default="l2", help="the data term")
+    parser.add_argument("--loss", choices=("auto",) + tuple(LOSSES), default="auto",
+                        help="the data term; auto: relative behind rough conductors of "
+                             "alpha >= 0.1 with --init sun, else l2")
     parser.add_argument("--spp", type=int, default=1, help="samples per pixel of each render")
     parser.add_argument("--seed", type=int, default=0, help="seed of the samples and views")
     parser.add_argument("--views", type=int, default=None,

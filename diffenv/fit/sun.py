@@ -24,7 +24,9 @@ sun is far too dark. So the start is built in three steps:
    :data:`SUN_LR` for :data:`SUN_ITERATIONS`): the sun's power and shape come in while no
    other texel can stand in for it.
 
-The caller's fit then starts from that map with its own settings. ``"auto"`` smoothness
+The caller's fit then starts from that map with its own settings (behind wide lobes its
+``"auto"`` loss is the relative MSE, which weighs the highlight's noisy pixels down:
+:mod:`.auto`; the sun's phase uses the same loss). ``"auto"`` smoothness
 (:mod:`.auto`) is relative to the data term of a black render, which under a sun is the
 highlight's and holds the sky still; with ``init="sun"`` it is taken against the targets
 clipped to their median pixel (:func:`clipped_views`: 0.2 × 0.13 = 0.026 on the sky study,
