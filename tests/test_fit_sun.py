@@ -229,3 +229,35 @@ def test08_a_fit_from_a_sun_start_resumes(tmp_path):
     record = json.loads((out / "metadata.json").read_text())["diffenv_fit"]
     assert record["initial"] == ["sun"], record["initial"]
     np.testing.assert_allclose(resumed.params["environment"].numpy(), whole, rtol=1e-3)
+
+
+def test10_auto_loss_keeps_the_sky_far_from_the_sun_better_than_l2():
+    """Behind a GGX α 0.2 sphere under a one-texel sun, from init "sun", the "auto" loss (the
+    relative MSE) brings the sky farther than 35° from the sun closer to the truth than the
+    start was (RMS 0.176 against 0.206 measured: below 0.95×) and than L2 does (0.239 with
+    seeds 1 and 2, past the start: L2's gradient carries the highlight's noise into the
+    texels under it, docs/conventions.md §11; below 0.85× asked, 0.74× measured)."""
+    cameras = [{"origin": o, "fov": 40, "width": 32, "height": 32}
+               for o in ([0, 0, 4], [4, 0, 0.5], [-2.5, 1.5, 2.5])]
+    scene = scene_from_dict({"cameras": cameras, "objects": [
+        {"shape": "sphere", "material": "rough_mirror", "alpha": 0.2}]})
+    rows = 16
+    directions = LatLongMap(np.zeros((rows, 2 * rows, 3), np.float32)).texel_directions()
+    truth = ((0.2 + 0.6 * np.clip(directions[..., 1], 0, 1))[..., None]
+             * np.array([0.6, 0.8, 1.0])).astype(np.float32)    # a sky brighter upwards
+    truth[np.unravel_index(np.argmax(directions @ SUN), truth.shape[:2])] = SUN_RADIANCE
+    far = directions @ SUN < math.cos(math.radians(35))
+    scene.environment = LatLongMap(truth)
+    images = [np.asarray(render(scene, spp=256, seed=5, camera=c)) for c in range(3)]
+    errors, starts = {}, []
+    for loss in ("l2", "auto"):
+        scene.environment = LatLongMap(np.full_like(truth, SKY))
+        result = fit(scene, images, iterations=120, init="sun", loss=loss, seed=1,
+                     comparison=False, callback=lambda p: starts.append(np.asarray(
+                         p.params["environment"].numpy())) if p.iteration == 0 else None)
+        value = np.asarray(result.params["environment"].numpy()).reshape(truth.shape)
+        errors[loss] = float(np.sqrt(np.mean(np.square(value[far] - truth[far]))))
+    start = starts[0].reshape(truth.shape)
+    start_error = float(np.sqrt(np.mean(np.square(start[far] - truth[far]))))
+    assert errors["auto"] < 0.95 * start_error, (errors, start_error)
+    assert errors["auto"] < 0.85 * errors["l2"], (errors, start_error)
