@@ -45,7 +45,8 @@ So ``"auto"`` resolves to
 * otherwise: the prior at :data:`~diffenv.fit.prior.DEFAULT_RATE` and no smoothness term
   (mirrors, diffuse objects, height maps: the measured defaults of the other studies);
 * ``loss``: ``"relative"`` under wide lobes from ``init="sun"``, else ``"l2"`` (every fit
-  measured before; behind a mirror the relative loss put the sun 3.9 % off, L2 0.1 %).
+  measured before; behind a mirror the relative loss put the sun 3.9 % off, L2 0.1 %:
+  ``experiments/results/fit_envmap_sky128.md``).
 
 An explicit ``loss``, ``smoothness`` or ``coverage_prior`` (None included) is kept as given.
 """
@@ -59,7 +60,8 @@ from .prior import DEFAULT_RATE
 __all__ = ["AUTO", "WIDE_LOBE_ALPHA", "WIDE_LOBE_TV", "SUN_LOSS", "is_auto", "wide_lobes",
            "loss_for", "coverage_prior_for", "smoothness_for"]
 
-#: The value of ``smoothness`` and ``coverage_prior`` that asks for this module's choice.
+#: The value of ``loss``, ``smoothness`` and ``coverage_prior`` that asks for this module's
+#: choice.
 AUTO = "auto"
 #: GGX α from which a rough conductor's lobes are wide enough that the prior blurs the map.
 WIDE_LOBE_ALPHA = 0.1
