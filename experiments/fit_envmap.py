@@ -35,7 +35,8 @@ Bigger recovery runs (files with a ``_cube<N>`` suffix): ``--resolution 64 --siz
    texels, the sky PSNR away from the sun, the sun's power, time per iteration and peak RSS.
    Glossy fits also split the sky texels honestly (:func:`glossy_texel_classes`): resolved
    by the views or seen only through lobes wider than a texel, and dominated by the sun's
-   highlight or not; ``--sky-profile`` times one iteration's parts.
+   highlight or not; ``--sky-profile`` times one iteration's parts; ``--sky-noise`` (instead
+   of the fits, ``..._noise.md``) the 1-spp renders' noise by the pixels' brightness.
 """
 from __future__ import annotations
 
@@ -407,13 +408,20 @@ def sky_name(args) -> str:
         "" if sun is None else f"_sun{sun:g}") + ("_exact" if args.sky_exact_emitter else "")
 
 
-def sky_setup(args):
-    """The sky study's truth, scene, seen texels, targets and reference time (s)."""
-    n, views, size = args.sky_resolution, args.sky_views, args.sky_size
+def sky_scene(args):
+    """The sky study's true cube map (numpy) and its scene."""
+    n = args.sky_resolution
     truth_map = procedural.bake(CubeMap, (6, n, n, 3), sky_environment(args))
     truth = np.asarray(truth_map.data.numpy()).reshape(truth_map.shape)
-    scene = sphere_scene(sky_material(args), CubeMap(truth), views, size,
+    scene = sphere_scene(sky_material(args), CubeMap(truth), args.sky_views, args.sky_size,
                          None if args.sky_exact_emitter else 4 * n)
+    return truth, scene
+
+
+def sky_setup(args):
+    """The sky study's truth, scene, seen texels, targets and reference time (s)."""
+    views = args.sky_views
+    truth, scene = sky_scene(args)
     seen = texel_coverage(scene, spp=4)
     start = time.perf_counter()
     images = [Target(np.asarray(reference(scene, spp=args.sky_ref_spp, camera=c)), camera=c,
@@ -547,6 +555,42 @@ def profile_lines(profile: dict, views: int) -> list[str]:
              "|---|---|---|"]
     lines += [f"| {key} | {first:.3f} | {warm:.3f} |" for key, (first, warm) in
               profile.items()]
+    return lines
+
+
+#: Brightness bands of :func:`noise_study` (lower bounds; the sky is below 1, the sun's
+#: highlight through an α 0.2 lobe reaches ~10²).
+NOISE_BANDS = (0.0, 1.0, 5.0, 50.0)
+
+
+def noise_study(args, renders: int = 16) -> list[str]:
+    """How the fit's 1-spp renders are noisy, by brightness: ``renders`` independent spp-1
+    renders of the true map from camera 1 of the sky study (diffenv's estimator, as the fit
+    renders), their per-pixel variance in bands of the pixel's brightness (from an
+    independent 64-spp render), over the pixels the rim mask keeps."""
+    truth, scene = sky_scene(args)
+    camera = 1
+    keep = rim_mask(scene.cameras[camera], args.sky_rim) > 0
+    level = np.asarray(render(scene, spp=64, seed=1000, camera=camera)).mean(axis=-1)
+    images = np.stack([np.asarray(render(scene, spp=1, seed=k, camera=camera))
+                       for k in range(renders)])
+    variance = images.var(axis=0, ddof=1).mean(axis=-1)
+    total = variance[keep].sum()
+    lines = [f"Camera {camera} of the sky study ({args.sky_size}², the true map), {renders} "
+             f"independent spp-1 renders by diffenv (the fit's renders); bands by the pixel's "
+             f"brightness in an independent 64-spp render, over the pixels the rim mask "
+             f"keeps. Std: the root of the mean per-pixel variance (channels averaged).", "",
+             "| brightness | pixels | mean | std | std / mean | share of the variance |",
+             "|---|---:|---:|---:|---:|---:|"]
+    edges = NOISE_BANDS + (math.inf,)
+    for low, high in zip(edges[:-1], edges[1:]):
+        band = keep & (level >= low) & (level < high)
+        if not band.any():
+            continue
+        std = math.sqrt(variance[band].mean())
+        lines.append(f"| [{low:g}, {high:g}) | {int(band.sum())} | {level[band].mean():.3g} | "
+                     f"{std:.3g} | {std / level[band].mean():.3f} | "
+                     f"{variance[band].sum() / total:.3f} |")
     return lines
 
 
@@ -983,6 +1027,9 @@ def main(argv=None) -> int:
                              "(squared_bias)")
     parser.add_argument("--sky-profile", action="store_true",
                         help="time one iteration's parts (forward, backward, Adam)")
+    parser.add_argument("--sky-noise", action="store_true",
+                        help="the sky study's 1-spp render noise by brightness only (its own "
+                             "file, <sky name>_noise.md; no fits)")
     parser.add_argument("--sky-configs", nargs="+", default=None, choices=list(SKY_CONFIGS),
                         help="run only these of SKY_CONFIGS (their names), in this order "
                              "(the first one's error map is drawn)")
@@ -1003,7 +1050,11 @@ def main(argv=None) -> int:
         write_text(os.path.join(args.output, "fit_envmap_peer.md"),
                    "# diffenv.fit vs Mitsuba prb (envmap data)\n\n" + header + "\n".join(lines)
                    + "\n")
-    if args.sky:
+    if args.sky_noise:
+        write_text(os.path.join(args.output, f"{sky_name(args)}_noise.md"),
+                   f"# The 1-spp render noise of the sky study ({sky_material(args).kind} "
+                   f"sphere)\n\n" + header + "\n".join(noise_study(args)) + "\n")
+    elif args.sky:
         lines = sky_study(args, args.output)
         write_text(os.path.join(args.output, f"{sky_name(args)}.md"),
                    f"# A 6×{args.sky_resolution}² sky from {args.sky_views} views of a "

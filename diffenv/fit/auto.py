@@ -18,8 +18,9 @@ without TV out of the sky, and holds the sky near where it starts (docs/conventi
 README); after ``init="sun"`` (:mod:`.sun`) it is the sky's scale instead (below).
 
 The data term. Under a sun the renders' noise is the highlight's: at 1 spp a pixel's
-standard deviation is 5–12 % of its value whatever its brightness (the sky study's α = 0.2
-sphere, *development*), so the highlight's pixels carry ~70× the variance of the sky's, and
+standard deviation is 4.8–12 % of its value whatever its brightness, so the highlight's
+pixels carry nearly all the variance (the sky study's α = 0.2 sphere: its 7 % of the pixels,
+99 %; ``experiments/fit_envmap.py --sky-noise``), and
 through ρ'(x₁) = 2(x₁ − y) of the decorrelated L2 gradient (:mod:`.loss`) that noise reaches
 every texel within a lobe of the sun. Adam's step is ≈ lr whatever a gradient's size, so
 the texels that such noise dominates walk; at the finest level of a 6×128² cube they walk
